@@ -1,0 +1,5 @@
+import sys
+
+from gaitcast.cli import main
+
+sys.exit(main())

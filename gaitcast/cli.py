@@ -1,0 +1,82 @@
+"""The ``gaitcast`` command: one entry point, one sub-command per job.
+
+Sub-commands are imported only when run, so ``gaitcast tap`` (later) does not pay
+for numba. Each sub-command module has ``main(argv=None) -> int``. Only this module
+configures logging; errors derived from :class:`GaitcastError` become one line on
+stderr and the error's exit code, never a traceback.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+import sys
+
+from gaitcast import __version__
+from gaitcast.errors import GaitcastError
+
+# name -> (module, one-line help). Only commands that exist are listed.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "synth-imu": ("gaitcast.models.cmd_synth_imu", "synthesise the shin IMU of a BVH take (file, 30 Hz features, plot)"),
+}
+
+
+def configure_logging(verbose: int = 0) -> None:
+    """Log to stderr; under systemd (JOURNAL_STREAM set) with ``<N>`` level prefixes
+    and no timestamps, since the journal adds its own."""
+    level = logging.DEBUG if verbose > 0 else logging.INFO
+    handler = logging.StreamHandler(sys.stderr)
+    if os.environ.get("JOURNAL_STREAM"):
+        prefixes = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
+
+        class _Journal(logging.Formatter):
+            def format(self, record: logging.LogRecord) -> str:
+                return f"<{prefixes.get(record.levelno, 6)}>{record.name}: {record.getMessage()}"
+
+        handler.setFormatter(_Journal())
+    else:
+        handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    for noisy in ("matplotlib", "PIL", "numba"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+
+
+def _usage() -> str:
+    width = max(len(n) for n in COMMANDS)
+    lines = [f"usage: gaitcast COMMAND [options]   (gaitcast {__version__})", "", "commands:"]
+    lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in COMMANDS.items()]
+    lines += ["", "gaitcast COMMAND --help shows a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``gaitcast``; returns the exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else 2
+    if argv[0] == "--version":
+        print(__version__)
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"gaitcast: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    configure_logging()
+    module = importlib.import_module(COMMANDS[name][0])
+    try:
+        return int(module.main(rest))
+    except GaitcastError as e:
+        print(f"gaitcast {name}: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except BrokenPipeError:
+        # Output piped into `head` and closed: not an error of ours.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
+    except KeyboardInterrupt:
+        print(f"gaitcast {name}: interrupted", file=sys.stderr)
+        return 130

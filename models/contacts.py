@@ -1,0 +1,69 @@
+"""Foot contacts from poses: heel and toe of each foot on the floor or not.
+
+A point is in contact when it is near the floor and nearly still. Thresholds are
+fractions of the skeleton's leg length, so they carry over between capture sets:
+near means within ``height`` leg lengths of that point's own lowest level in the
+take (its 2nd percentile height: an ankle joint never gets closer to the floor than
+the ankle's height), still means slower than ``speed`` leg lengths per second.
+Segmentation into gait phases builds on these.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gaitcast.models.joint_map import JointMap, detect_joint_map
+from gaitcast.models.skeleton import Motion
+
+POINTS = ("left_heel", "left_toe", "right_heel", "right_toe")
+_PARTS = {"left_heel": "left_foot", "left_toe": "left_toes", "right_heel": "right_foot", "right_toe": "right_toes"}
+
+
+@dataclass(frozen=True)
+class ContactThresholds:
+    """Contact thresholds, in leg lengths (hip to ankle) and leg lengths per second."""
+
+    height: float = 0.06
+    speed: float = 1.0
+
+
+@dataclass
+class FootContacts:
+    """Contacts per frame.
+
+    Attributes
+    ----------
+    contacts : dict of str to ndarray of bool, shape (F,)
+        One array per name in :data:`POINTS`.
+    heights : dict of str to ndarray, shape (F,)
+        Height of each point above its lowest level, metres.
+    speeds : dict of str to ndarray, shape (F,)
+        Speed of each point, m/s.
+    times : ndarray, shape (F,)
+        Seconds.
+    """
+
+    contacts: dict[str, np.ndarray]
+    heights: dict[str, np.ndarray]
+    speeds: dict[str, np.ndarray]
+    times: np.ndarray
+
+
+def foot_contacts(
+    motion: Motion, joint_map: JointMap | None = None, thresholds: ContactThresholds = ContactThresholds()
+) -> FootContacts:
+    """Heel and toe contacts of both feet at every frame of ``motion``."""
+    jm = joint_map or detect_joint_map(motion.skeleton)
+    rot_g, pos_g = motion.forward_kinematics()
+    leg = jm.leg_length()
+    contacts, heights, speeds = {}, {}, {}
+    for name in POINTS:
+        p = jm.positions(rot_g, pos_g, _PARTS[name])
+        h = p[:, 1] - np.percentile(p[:, 1], 2.0)
+        v = np.gradient(p, motion.frame_time, axis=0) if motion.num_frames > 1 else np.zeros_like(p)
+        speed = np.linalg.norm(v, axis=1)
+        heights[name], speeds[name] = h, speed
+        contacts[name] = (h < thresholds.height * leg) & (speed < thresholds.speed * leg)
+    return FootContacts(contacts, heights, speeds, motion.times)

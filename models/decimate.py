@@ -1,0 +1,159 @@
+"""Timestamp-binned decimation from the sensor's native rate to the 30 Hz frame rate.
+
+Bins come from timestamps, not sample counts, so any native rate works (200 Hz,
+1 kHz, 117 Hz) and a dropped sample shortens one bin instead of shifting every later
+frame. Frame ``k`` is labelled ``origin + k / rate`` and averages the samples in
+``[origin + (k - 1/2) / rate, origin + (k + 1/2) / rate)``: centred on the label, so a
+30 Hz mocap frame and the IMU frame with the same label describe the same instant.
+
+Training (a whole take at once) and the daemon (a few samples at a time) both use
+:class:`Decimator`; feeding it in one piece or sample by sample gives the same
+frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Frames:
+    """Decimated frames.
+
+    Attributes
+    ----------
+    index : ndarray of int, shape (M,)
+        Frame numbers ``k``.
+    times : ndarray, shape (M,)
+        Frame labels ``origin + k / rate``, seconds.
+    values : ndarray, shape (M, C)
+        Mean of the samples in each bin. A bin with no samples repeats the previous
+        frame's values (zeros before the first) and has ``counts == 0``.
+    counts : ndarray of int, shape (M,)
+        Samples averaged into each frame.
+    """
+
+    index: np.ndarray
+    times: np.ndarray
+    values: np.ndarray
+    counts: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    @staticmethod
+    def concatenate(parts: list[Frames], channels: int) -> Frames:
+        """All ``parts`` in order as one :class:`Frames`."""
+        if not parts:
+            return Frames(np.zeros(0, np.int64), np.zeros(0), np.zeros((0, channels)), np.zeros(0, np.int64))
+        return Frames(*(np.concatenate([getattr(p, a) for p in parts]) for a in ("index", "times", "values", "counts")))
+
+
+class Decimator:
+    """Streaming, timestamp-binned mean of ``channels`` values per sample.
+
+    Parameters
+    ----------
+    channels : int
+        Values per sample.
+    rate : float
+        Output frame rate, Hz.
+    origin : float, optional
+        Time of frame 0, seconds; the first sample's time when omitted.
+
+    Attributes
+    ----------
+    late : int
+        Samples dropped because their time fell before the bin already open
+        (a timestamp that went backwards).
+    """
+
+    def __init__(self, channels: int, rate: float = 30.0, origin: float | None = None) -> None:
+        if not rate > 0:
+            raise ValueError("rate must be positive")
+        self.channels = channels
+        self.rate = float(rate)
+        self.origin = origin
+        self.late = 0
+        self._k: int | None = None  # index of the open bin
+        self._sum = np.zeros(channels)
+        self._n = 0
+        self._hold = np.zeros(channels)
+
+    def _bin(self, t: np.ndarray) -> np.ndarray:
+        return np.floor((t - self.origin) * self.rate + 0.5).astype(np.int64)
+
+    def push(self, t: np.ndarray, x: np.ndarray) -> Frames:
+        """Add samples; return the frames their arrival completed.
+
+        Parameters
+        ----------
+        t : ndarray, shape (n,)
+            Sample times, seconds, non-decreasing (earlier ones are dropped as late).
+        x : ndarray, shape (n, channels)
+
+        Returns
+        -------
+        Frames
+            Every bin closed by these samples, including empty ones in a gap.
+        """
+        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        x = np.asarray(x, dtype=np.float64).reshape(len(t), self.channels)
+        if len(t) == 0:
+            return Frames.concatenate([], self.channels)
+        if self.origin is None:
+            self.origin = float(t[0])
+        k = self._bin(t)
+        floor = np.maximum.accumulate(np.concatenate(([self._k if self._k is not None else k[0]], k)))[:-1]
+        keep = k >= floor
+        self.late += int(np.count_nonzero(~keep))
+        k, x = k[keep], x[keep]
+        if len(k) == 0:
+            return Frames.concatenate([], self.channels)
+        if self._k is None:
+            self._k = int(k[0])
+        starts = np.flatnonzero(np.diff(k, prepend=k[0] - 1))
+        bins = k[starts]
+        sums = np.add.reduceat(x, starts, axis=0)
+        ns = np.diff(np.append(starts, len(k)))
+        out = []
+        for b, s, n in zip(bins, sums, ns):
+            if b == self._k:
+                self._sum += s
+                self._n += int(n)
+                continue
+            out.append(self._close(int(b)))
+            self._k, self._sum, self._n = int(b), s.copy(), int(n)
+        return Frames.concatenate(out, self.channels)
+
+    def _close(self, next_bin: int) -> Frames:
+        """Emit the open bin and the empty bins up to ``next_bin`` (exclusive)."""
+        assert self._k is not None
+        first = self._k
+        m = next_bin - first
+        values = np.empty((m, self.channels))
+        counts = np.zeros(m, dtype=np.int64)
+        if self._n:
+            self._hold = self._sum / self._n
+        values[0] = self._hold
+        values[1:] = self._hold
+        counts[0] = self._n
+        index = np.arange(first, next_bin, dtype=np.int64)
+        return Frames(index, self.origin + index / self.rate, values, counts)
+
+    def flush(self) -> Frames:
+        """Close the open bin (end of a take) and return it."""
+        if self._k is None:
+            return Frames.concatenate([], self.channels)
+        frame = self._close(self._k + 1)
+        self._k, self._sum, self._n = None, np.zeros(self.channels), 0
+        return frame
+
+
+def decimate(t: np.ndarray, x: np.ndarray, rate: float = 30.0, origin: float | None = None) -> Frames:
+    """Decimate a whole recording at once (a :class:`Decimator` fed and flushed)."""
+    x = np.asarray(x, dtype=np.float64)
+    d = Decimator(x.shape[1], rate, origin)
+    return Frames.concatenate([d.push(t, x), d.flush()], x.shape[1])

@@ -1,0 +1,201 @@
+"""Features at 30 Hz (method.md section 2), written once for training and runtime.
+
+Y, the IMU features of frame k: the mean specific force (m/s^2) and angular rate
+(rad/s) of the samples in the frame's bin, in the sensor frame; optionally the
+gravity direction in the sensor frame (heading-free; from the sensor's orientation).
+The daemon calls :func:`imu_sample_channels` on each sample, decimates, then
+:func:`imu_frame_features`; training does the same through :func:`imu_features`.
+
+X, the pose features of frame k (skeleton-specific):
+
+- ``rotations`` (J, 4): local joint rotations, w >= 0. The hips carry their global
+  rotation with the heading removed; joints above the hips (a static ``joint_Root``)
+  are folded into the hips: identity.
+- ``angular_velocity`` (J, 3): ``log(q_{k-1}^-1 q_k) / dt``, rad/s, in the joint frame.
+- ``root_delta`` (3,): hips displacement since frame k-1 in the heading frame of
+  k-1: (forward, lateral to the left, up), metres.
+- ``yaw_delta``: heading change since k-1, radians, positive turning left (about +Y).
+- ``root_height``: hips height above y = 0, metres.
+
+The heading is the direction the pelvis faces: the horizontal normal of the line
+from the right to the left hip joint. Frame 0's differences copy frame 1's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gaitcast.models import quat
+from gaitcast.models.decimate import Decimator, Frames
+from gaitcast.models.joint_map import JointMap, detect_joint_map
+from gaitcast.models.skeleton import Motion
+from gaitcast.models.virtual_imu import UP, ImuStream
+
+FRAME_RATE = 30.0
+"""Hz: the rate of every feature, model and published frame."""
+
+
+@dataclass(frozen=True)
+class ImuFeatureConfig:
+    """Which IMU features a model uses.
+
+    Attributes
+    ----------
+    gravity_direction : bool
+        Append the unit gravity-opposing ("up") direction in the sensor frame.
+    """
+
+    gravity_direction: bool = False
+
+    @property
+    def sample_channels(self) -> int:
+        return 9 if self.gravity_direction else 6
+
+    @property
+    def names(self) -> list[str]:
+        """Names of the feature columns, in order."""
+        names = ["accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z"]
+        if self.gravity_direction:
+            names += ["up_x", "up_y", "up_z"]
+        return names
+
+
+def imu_sample_channels(accel: np.ndarray, gyro: np.ndarray, orientation: np.ndarray, config: ImuFeatureConfig) -> np.ndarray:
+    """Per-sample values to decimate, shape (n, config.sample_channels).
+
+    Parameters
+    ----------
+    accel : ndarray, shape (n, 3)
+        m/s^2, sensor frame.
+    gyro : ndarray, shape (n, 3)
+        rad/s, sensor frame.
+    orientation : ndarray, shape (n, 4)
+        Sensor -> world, w-first (only used for the gravity direction).
+    """
+    parts = [accel, gyro]
+    if config.gravity_direction:
+        parts.append(quat.rotate(quat.conjugate(orientation), UP))
+    return np.concatenate(parts, axis=1)
+
+
+def imu_frame_features(values: np.ndarray, config: ImuFeatureConfig) -> np.ndarray:
+    """Feature vectors from decimated sample channels, shape (M, D)."""
+    y = np.array(values, dtype=np.float64, copy=True)
+    if config.gravity_direction:
+        up = y[:, 6:9]
+        norm = np.linalg.norm(up, axis=1, keepdims=True)
+        y[:, 6:9] = np.where(norm > 1e-9, up / np.maximum(norm, 1e-9), 0.0)
+    return y
+
+
+def imu_features(stream: ImuStream, config: ImuFeatureConfig = ImuFeatureConfig(), origin: float = 0.0) -> tuple[Frames, np.ndarray]:
+    """30 Hz IMU features of a whole stream.
+
+    Parameters
+    ----------
+    stream : ImuStream
+    config : ImuFeatureConfig
+    origin : float
+        Time of frame 0, seconds (0: aligned with the take's first mocap frame).
+
+    Returns
+    -------
+    frames : Frames
+        The decimation (times, sample counts per frame).
+    features : ndarray, shape (M, D)
+    """
+    d = Decimator(config.sample_channels, FRAME_RATE, origin)
+    channels = imu_sample_channels(stream.accel, stream.gyro, stream.quat, config)
+    frames = Frames.concatenate([d.push(stream.t, channels), d.flush()], config.sample_channels)
+    return frames, imu_frame_features(frames.values, config)
+
+
+@dataclass
+class PoseFeatures:
+    """Pose features of a motion at 30 Hz (see the module docstring).
+
+    Attributes
+    ----------
+    rotations : ndarray, shape (F, J, 4)
+    angular_velocity : ndarray, shape (F, J, 3)
+    root_delta : ndarray, shape (F, 3)
+    yaw_delta : ndarray, shape (F,)
+    root_height : ndarray, shape (F,)
+    heading : ndarray, shape (F,)
+        Absolute heading, radians (not a feature: the take's own, for evaluation).
+    root_position : ndarray, shape (F, 3)
+        Absolute hips position, metres (not a feature).
+    """
+
+    rotations: np.ndarray
+    angular_velocity: np.ndarray
+    root_delta: np.ndarray
+    yaw_delta: np.ndarray
+    root_height: np.ndarray
+    heading: np.ndarray
+    root_position: np.ndarray
+
+    def flat(self) -> np.ndarray:
+        """The feature vector of every frame, shape (F, 7 J + 5):
+        rotations, angular velocities, root delta, yaw delta, root height."""
+        f = self.rotations.shape[0]
+        return np.concatenate(
+            (
+                self.rotations.reshape(f, -1),
+                self.angular_velocity.reshape(f, -1),
+                self.root_delta,
+                self.yaw_delta[:, None],
+                self.root_height[:, None],
+            ),
+            axis=1,
+        )
+
+
+def heading_angle(left_hip: np.ndarray, right_hip: np.ndarray) -> np.ndarray:
+    """Facing direction about +Y, radians, from the hip joints' positions (F, 3).
+
+    Zero facing +Z, positive towards +X (a left turn for a Y-up right-handed body).
+    """
+    lateral = left_hip - right_hip
+    forward = np.cross(lateral, UP)
+    return np.arctan2(forward[:, 0], forward[:, 2])
+
+
+def pose_features(motion: Motion, joint_map: JointMap | None = None) -> PoseFeatures:
+    """30 Hz pose features of ``motion`` (resampled to 30 Hz first when needed)."""
+    motion = motion.resample(FRAME_RATE)
+    jm = joint_map or detect_joint_map(motion.skeleton)
+    rot_g, pos_g = motion.forward_kinematics()
+    hips = jm.joint("hips")
+    heading = np.unwrap(heading_angle(pos_g[:, jm.joint("left_upper_leg")], pos_g[:, jm.joint("right_upper_leg")]))
+    heading_q = quat.from_axis_angle(UP, heading)
+
+    rotations = motion.rotations.copy()
+    rotations[:, hips] = quat.multiply(quat.conjugate(heading_q), rot_g[:, hips])
+    rotations[:, motion.skeleton.ancestors(hips)] = quat.IDENTITY
+    rotations = quat.canonical(rotations)
+
+    n = motion.num_frames
+    root = pos_g[:, hips]
+    angvel = np.zeros(rotations.shape[:2] + (3,))
+    root_delta = np.zeros((n, 3))
+    yaw_delta = np.zeros(n)
+    if n > 1:
+        angvel[1:] = quat.log(quat.multiply(quat.conjugate(rotations[:-1]), rotations[1:])) / motion.frame_time
+        step = root[1:] - root[:-1]
+        c, s = np.cos(heading[:-1]), np.sin(heading[:-1])
+        # Heading frame of frame k-1: forward (s, 0, c), left (c, 0, -s), up.
+        root_delta[1:] = np.stack((s * step[:, 0] + c * step[:, 2], c * step[:, 0] - s * step[:, 2], step[:, 1]), axis=1)
+        yaw_delta[1:] = np.diff(heading)
+        angvel[0], root_delta[0], yaw_delta[0] = angvel[1], root_delta[1], yaw_delta[1]
+    return PoseFeatures(
+        rotations=rotations,
+        angular_velocity=angvel,
+        root_delta=root_delta,
+        yaw_delta=yaw_delta,
+        root_height=root[:, 1].copy(),
+        heading=heading,
+        root_position=root.copy(),
+    )

@@ -1,0 +1,27 @@
+"""Bundled sample takes, addressed as ``sample:NAME`` wherever a BVH path is taken."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from gaitcast.errors import ConfigError
+
+PREFIX = "sample:"
+
+
+def sample_names() -> list[str]:
+    """Names of the bundled takes (``walk``, ...)."""
+    folder = resources.files("gaitcast.models") / "samples"
+    return sorted(p.name[:-4] for p in folder.iterdir() if p.name.endswith(".bvh"))
+
+
+def resolve_bvh(spec: str) -> str:
+    """A file path for ``spec``: a path as given, or a bundled ``sample:NAME``."""
+    if not spec.startswith(PREFIX):
+        return spec
+    name = spec[len(PREFIX):]
+    path = Path(str(resources.files("gaitcast.models") / "samples" / f"{name}.bvh"))
+    if not path.is_file():
+        raise ConfigError(f"no bundled sample {name!r}; samples: {', '.join(sample_names())}")
+    return str(path)

@@ -1,0 +1,111 @@
+"""Shared fixtures.
+
+The motion-capture folder is found through one setting, ``GAITCAST_DATA`` (default
+``../shared/data`` from the project root). Tests that need it use the ``data_dir``
+fixture and skip, with the reason, when it is absent.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gaitcast.models import quat
+from gaitcast.models.skeleton import Motion, Skeleton
+
+ROOT = Path(__file__).resolve().parent.parent
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+
+
+def _data_dir() -> Path:
+    return Path(os.environ.get("GAITCAST_DATA", ROOT.parent / "shared" / "data"))
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    """The motion-capture folder; skips the test with the reason when it is absent."""
+    path = _data_dir()
+    if not (path / "bandai-namco-2" / "bvh").is_dir():
+        pytest.skip(f"motion-capture data not found at {path} (set GAITCAST_DATA)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def fixtures() -> Path:
+    return FIXTURES
+
+
+@pytest.fixture(scope="session")
+def project_root() -> Path:
+    return ROOT
+
+
+# A small skeleton with Bandai joint names, standing at rest facing +Z, Y up, metres:
+# legs straight down, toes forward, arms down. Left is +X.
+_JOINTS = [
+    ("Hips", -1, (0.0, 0.9, 0.0)),
+    ("Spine", 0, (0.0, 0.1, 0.0)),
+    ("Head", 1, (0.0, 0.5, 0.0)),
+    ("UpperArm_L", 1, (0.2, 0.4, 0.0)),
+    ("LowerArm_L", 3, (0.0, -0.3, 0.0)),
+    ("Hand_L", 4, (0.0, -0.25, 0.0)),
+    ("UpperArm_R", 1, (-0.2, 0.4, 0.0)),
+    ("LowerArm_R", 6, (0.0, -0.3, 0.0)),
+    ("Hand_R", 7, (0.0, -0.25, 0.0)),
+    ("UpperLeg_L", 0, (0.1, 0.0, 0.0)),
+    ("LowerLeg_L", 9, (0.0, -0.42, 0.0)),
+    ("Foot_L", 10, (0.0, -0.4, 0.0)),
+    ("Toes_L", 11, (0.0, -0.06, 0.12)),
+    ("UpperLeg_R", 0, (-0.1, 0.0, 0.0)),
+    ("LowerLeg_R", 13, (0.0, -0.42, 0.0)),
+    ("Foot_R", 14, (0.0, -0.4, 0.0)),
+    ("Toes_R", 15, (0.0, -0.06, 0.12)),
+]
+
+
+def make_skeleton() -> Skeleton:
+    n = len(_JOINTS)
+    channels = tuple(
+        ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation") if p < 0 else ("Zrotation", "Xrotation", "Yrotation")
+        for _, p, _ in _JOINTS
+    )
+    return Skeleton(
+        names=tuple(j[0] for j in _JOINTS),
+        parents=np.array([j[1] for j in _JOINTS]),
+        offsets=np.array([j[2] for j in _JOINTS], dtype=float),
+        channels=channels,
+        end_parents=np.array([2, 5, 8, 12, 16]),
+        end_offsets=np.array([[0, 0.1, 0], [0, -0.08, 0], [0, -0.08, 0], [0, 0, 0.05], [0, 0, 0.05]], dtype=float),
+    )
+
+
+def make_motion(
+    frames: int = 120,
+    rate: float = 30.0,
+    hips_position=None,
+    hips_rotation=None,
+) -> Motion:
+    """The rest pose over ``frames`` frames; optional per-frame hips position (F, 3)
+    and global hips rotation (F, 4)."""
+    sk = make_skeleton()
+    rot = quat.identity((frames, sk.num_joints))
+    trans = np.broadcast_to(sk.offsets, (frames, sk.num_joints, 3)).copy()
+    if hips_position is not None:
+        trans[:, 0] = hips_position
+    if hips_rotation is not None:
+        rot[:, 0] = hips_rotation
+    return Motion(sk, rot, trans, 1.0 / rate, "<synthetic>")
+
+
+@pytest.fixture
+def rest_motion() -> Motion:
+    return make_motion()
+
+
+@pytest.fixture
+def motion_factory():
+    """``make_motion(frames, rate, hips_position, hips_rotation)``."""
+    return make_motion

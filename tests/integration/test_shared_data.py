@@ -1,0 +1,59 @@
+"""Every BVH file under the data folder reads, maps and synthesises (GAITCAST_DATA)."""
+
+import numpy as np
+import pytest
+
+from gaitcast.models.bvh import read_bvh, write_bvh
+from gaitcast.models.joint_map import detect_joint_map
+from gaitcast.models.virtual_imu import synthesize_imu
+
+pytestmark = pytest.mark.data
+
+PFNN_FRAME_TIME = 1 / 60  # the header's 0.0667 is wrong (data/README.md)
+
+
+def test_every_bandai_take_reads(data_dir):
+    files = sorted((data_dir / "bandai-namco-2" / "bvh").glob("*.bvh"))
+    assert len(files) == 787
+    names = None
+    for path in files:
+        m = read_bvh(path)
+        assert m.frame_time == pytest.approx(1 / 30, rel=1e-4), path
+        names = names or m.skeleton.names
+        assert m.skeleton.names == names, f"{path}: skeleton differs"
+        assert m.num_frames > 10
+    jm = detect_joint_map(m.skeleton)
+    assert jm.scheme == "bandai-namco" and 0.75 < jm.leg_length() < 0.85
+
+
+@pytest.mark.parametrize("folder, joints, scheme", [("pfnn-60hz", 43, "cmu-daz"), ("bvh11-120hz", 31, "cmu-31"), ("fairmotion-120hz", 31, "motionbuilder")])
+def test_every_cmu_clip_reads_maps_and_round_trips(data_dir, tmp_path, folder, joints, scheme):
+    files = sorted((data_dir / "cmu" / folder).glob("*.bvh"))
+    assert files
+    for path in files:
+        frame_time = PFNN_FRAME_TIME if folder == "pfnn-60hz" else None
+        m = read_bvh(path, frame_time=frame_time)
+        assert m.skeleton.num_joints == joints
+        jm = detect_joint_map(m.skeleton)
+        assert jm.scheme == scheme and 0.7 < jm.leg_length() < 1.0
+        _, pos = m.forward_kinematics()
+        assert 1.3 < pos[..., 1].max() < 2.0, f"{path}: height {pos[..., 1].max():.2f} m is not human"
+        out = tmp_path / path.name
+        write_bvh(out, m, units="m")
+        back = read_bvh(out, units="m", frame_time=frame_time)
+        np.testing.assert_allclose(back.translations, m.translations, atol=1e-4)
+        assert np.all(np.abs(np.sum(back.rotations * m.rotations, axis=-1)) > 1 - 1e-8)
+        s = synthesize_imu(m)
+        assert np.isfinite(s.accel).all() and np.isfinite(s.gyro).all()
+
+
+def test_bandai_round_trip_one_take_per_content(data_dir, tmp_path):
+    folder = data_dir / "bandai-namco-2" / "bvh"
+    for content in ("walk", "run", "walk-turn-left", "walk-turn-right", "raise-up-both-hands", "wave-both-hands"):
+        path = folder / f"dataset-2_{content}_normal_001.bvh"
+        m = read_bvh(path)
+        out = tmp_path / path.name
+        write_bvh(out, m)  # centimetres, like the source
+        back = read_bvh(out)
+        np.testing.assert_allclose(back.translations, m.translations, atol=1e-4)
+        assert np.all(np.abs(np.sum(back.rotations * m.rotations, axis=-1)) > 1 - 1e-8)

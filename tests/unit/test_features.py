@@ -1,0 +1,86 @@
+import numpy as np
+import pytest
+
+from gaitcast.models import quat
+from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_features, pose_features
+from gaitcast.models.virtual_imu import GRAVITY, synthesize_imu
+
+Y = np.array([0.0, 1.0, 0.0])
+
+
+def test_straight_walk_root_delta_in_heading_frame(motion_factory):
+    # Facing +X (yaw +90 deg), moving along +X at 1.2 m/s: all forward.
+    n = 60
+    t = np.arange(n) / 30.0
+    heading = quat.from_axis_angle(Y, np.full(n, np.pi / 2))
+    hips = np.stack((1.2 * t, np.full(n, 0.9), np.zeros(n)), axis=1)
+    pf = pose_features(motion_factory(n, 30.0, hips_position=hips, hips_rotation=heading))
+    np.testing.assert_allclose(pf.root_delta, np.tile([1.2 / 30, 0.0, 0.0], (n, 1)), atol=1e-12)
+    np.testing.assert_allclose(pf.heading, np.pi / 2, atol=1e-12)
+    np.testing.assert_allclose(pf.yaw_delta, 0.0, atol=1e-12)
+    np.testing.assert_allclose(pf.root_height, 0.9)
+    # The hips' own rotation is all heading: heading-free it is the identity.
+    np.testing.assert_allclose(pf.rotations[:, 0], np.tile(quat.IDENTITY, (n, 1)), atol=1e-12)
+
+
+def test_sideways_step_is_lateral_left_positive(motion_factory):
+    n = 10
+    hips = np.stack((np.arange(n) * 0.01, np.full(n, 0.9), np.zeros(n)), axis=1)  # facing +Z, moving +X
+    pf = pose_features(motion_factory(n, 30.0, hips_position=hips))
+    np.testing.assert_allclose(pf.root_delta, np.tile([0.0, 0.01, 0.0], (n, 1)), atol=1e-12)
+
+
+def test_turning_gives_yaw_delta_and_angular_velocity(motion_factory):
+    n, w = 90, 0.6
+    t = np.arange(n) / 30.0
+    pf = pose_features(motion_factory(n, 30.0, hips_rotation=quat.from_axis_angle(Y, w * t)))
+    np.testing.assert_allclose(pf.yaw_delta, w / 30.0, atol=1e-12)
+    np.testing.assert_allclose(pf.heading, w * t, atol=1e-12)
+
+
+def test_features_do_not_depend_on_where_the_take_faced(fixtures):
+    from gaitcast.models.bvh import read_bvh
+    from gaitcast.models.skeleton import Motion
+
+    m = read_bvh(fixtures / "bandai_run.bvh")
+    turn = quat.from_axis_angle(Y, np.radians(73.0))
+    root = 0  # joint_Root, the tree root of the Bandai skeleton
+    rot = m.rotations.copy()
+    trans = m.translations.copy()
+    rot[:, root] = quat.multiply(turn, rot[:, root])
+    trans[:, root] = quat.rotate(turn, trans[:, root]) + [3.0, 0.0, -1.0]
+    turned = Motion(m.skeleton, rot, trans, m.frame_time, "turned")
+    a, b = pose_features(m).flat(), pose_features(turned).flat()
+    np.testing.assert_allclose(a, b, atol=1e-9)
+    ya, yb = imu_features(synthesize_imu(m))[1], imu_features(synthesize_imu(turned))[1]
+    np.testing.assert_allclose(ya, yb, atol=1e-6)
+
+
+def test_flat_layout(fixtures):
+    from gaitcast.models.bvh import read_bvh
+
+    m = read_bvh(fixtures / "bandai_run.bvh")
+    j = m.skeleton.num_joints
+    assert pose_features(m).flat().shape == (m.num_frames, 7 * j + 5)
+
+
+def test_pose_features_resample_to_30hz(fixtures):
+    from gaitcast.models.bvh import read_bvh
+
+    m = read_bvh(fixtures / "cmu31_walk_crlf.bvh")  # 120 Hz, 120 frames
+    pf = pose_features(m)
+    assert pf.rotations.shape[0] == int(np.floor(m.duration * FRAME_RATE + 1e-9)) + 1
+
+
+def test_imu_features_frames_align_with_mocap_frames(rest_motion):
+    frames, y = imu_features(synthesize_imu(rest_motion, rate=200.0))
+    assert len(frames) == rest_motion.num_frames
+    np.testing.assert_allclose(frames.times, rest_motion.times, atol=1e-12)
+    np.testing.assert_allclose(y, np.tile([0, GRAVITY, 0, 0, 0, 0], (len(y), 1)), atol=1e-9)
+
+
+def test_gravity_direction_feature(rest_motion):
+    config = ImuFeatureConfig(gravity_direction=True)
+    _, y = imu_features(synthesize_imu(rest_motion), config)
+    assert y.shape[1] == 9 and config.names[-3:] == ["up_x", "up_y", "up_z"]
+    np.testing.assert_allclose(y[:, 6:], np.tile([0.0, 1.0, 0.0], (len(y), 1)), atol=1e-9)

@@ -1,0 +1,37 @@
+"""The architecture rules of design.md, checked on the installed package."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import gaitcast.models
+
+
+def _imports(folder: Path) -> set[str]:
+    names = set()
+    for path in folder.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names.add(node.module)
+    return names
+
+
+def test_models_never_imports_daemon_or_clients():
+    imported = _imports(Path(gaitcast.models.__file__).parent)
+    assert not {n for n in imported if n.startswith(("gaitcast.daemon", "gaitcast.clients"))}
+
+
+def test_clients_and_protocol_import_without_numba_or_scipy():
+    code = "import sys, gaitcast.clients, gaitcast.protocol, gaitcast.cli; bad = {'numba', 'scipy'} & set(sys.modules); assert not bad, bad"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+
+
+def test_bundled_sample_is_installed():
+    from gaitcast.models.samples import resolve_bvh, sample_names
+
+    assert "walk" in sample_names()
+    assert Path(resolve_bvh("sample:walk")).stat().st_size > 100_000
