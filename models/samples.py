@@ -12,7 +12,7 @@ PREFIX = "sample:"
 
 def sample_names() -> list[str]:
     """Names of the bundled takes (``walk``, ...)."""
-    folder = resources.files("gaitcast.models") / "samples"
+    folder = resources.files("gaitcast.models") / "bundled"
     return sorted(p.name[:-4] for p in folder.iterdir() if p.name.endswith(".bvh"))
 
 
@@ -21,7 +21,7 @@ def resolve_bvh(spec: str) -> str:
     if not spec.startswith(PREFIX):
         return spec
     name = spec[len(PREFIX):]
-    path = Path(str(resources.files("gaitcast.models") / "samples" / f"{name}.bvh"))
+    path = Path(str(resources.files("gaitcast.models") / "bundled" / f"{name}.bvh"))
     if not path.is_file():
         raise ConfigError(f"no bundled sample {name!r}; samples: {', '.join(sample_names())}")
     return str(path)
