@@ -7,23 +7,26 @@ order per joint, end sites, CRLF or mixed line endings, and honours position cha
 on every joint that has them (a position channel replaces that component of the
 joint's offset).
 
-Units: positions are converted to metres. ``units="auto"`` decides from the longest
-bone (the longest translation of a joint that does not move relative to its parent:
-a human's femur, shin or pelvis height): under 3 -> metres, under 25 -> CMU ASF units
-(0.056444 m, the 31-joint CMU conversions), under 300 -> centimetres, otherwise
-millimetres.
+Units: positions are converted to metres. ``units="auto"`` picks the unit (m, cm,
+mm, CMU ASF units of 0.056444 m as in the 31-joint CMU conversions, inch) that makes
+the leg (hip to ankle, found through the joint map) 0.5 to 1.3 m long; for a
+skeleton without a known joint map it goes by the longest bone that never moves
+relative to its parent (under 3: m, under 25: CMU units, under 300: cm, else mm).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
+import re
 from dataclasses import dataclass
 
 import numpy as np
 
-from gaitcast.errors import BVHError
+from gaitcast.errors import BVHError, JointMapError
 from gaitcast.models import quat
+from gaitcast.models.joint_map import detect_joint_map
 from gaitcast.models.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton
 
 log = logging.getLogger(__name__)
@@ -114,8 +117,12 @@ def _parse_joint(lines: _Lines, name: str, parent: int, joints: list[_Joint], en
         tokens = lines.next_tokens("'}'")
         key = tokens[0]
         if key == "OFFSET":
+            if joint.offset is not None:
+                raise lines.error(f"joint {name!r} has a second OFFSET")
             joint.offset = _floats(lines, tokens[1:], 3, "OFFSET")
         elif key == "CHANNELS":
+            if joint.channels is not None:
+                raise lines.error(f"joint {name!r} has a second CHANNELS line")
             joint.channels = _channels(lines, tokens)
         elif key == "JOINT":
             _parse_joint(lines, _name(lines, tokens), index, joints, end_sites)
@@ -141,8 +148,8 @@ def _parse_hierarchy(lines: _Lines) -> tuple[list[_Joint], list[tuple[int, tuple
     return joints, end_sites
 
 
-def _scale_for(units: str | float, translations: np.ndarray, source: str) -> float:
-    """Metres per file unit; ``translations`` (F, J, 3) in file units."""
+def _scale_for(units: str | float, skeleton: Skeleton, translations: np.ndarray, source: str) -> float:
+    """Metres per file unit; ``skeleton`` and ``translations`` (F, J, 3) in file units."""
     if isinstance(units, (int, float)):
         return float(units)
     if units != "auto":
@@ -150,10 +157,21 @@ def _scale_for(units: str | float, translations: np.ndarray, source: str) -> flo
             return UNIT_SCALES[units]
         except KeyError:
             raise BVHError(source, None, f"unknown units {units!r}; use one of {sorted(UNIT_SCALES)} or 'auto'") from None
-    # Bones are the joints whose translation never changes: a moving root's offset is
-    # a position on the stage (metres away), not a length of the body.
+    # Best evidence: a human leg (hip to ankle) is 0.5 to 1.3 m.
+    try:
+        leg = detect_joint_map(skeleton).leg_length()
+    except JointMapError:
+        leg = 0.0
+    for name in ("m", "cm", "mm", "cmu", "inch"):
+        if 0.5 <= leg * UNIT_SCALES[name] <= 1.3:
+            return UNIT_SCALES[name]
+    # Unknown skeleton: the longest bone, i.e. the longest translation of a joint that
+    # does not move relative to its parent (a moving root's offset is a stage position).
+    if len(translations) == 0:
+        translations = skeleton.offsets[None]
     still = np.ptp(translations, axis=0).max(axis=1) < 1e-6
-    bones = translations[0, still] if still.any() else translations[0]
+    still[0] = False
+    bones = translations[0, still] if still.any() else translations[0, 1:]
     longest = float(np.max(np.linalg.norm(bones, axis=1))) if bones.size else 0.0
     if longest < 3.0:
         return UNIT_SCALES["m"]
@@ -164,18 +182,23 @@ def _scale_for(units: str | float, translations: np.ndarray, source: str) -> flo
     return UNIT_SCALES["mm"]
 
 
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+
+
 def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float, int]:
-    """Returns (data (F, C) in file units, frame time in seconds, line of 'Frames:')."""
+    """Returns (data (F, C) in file units, frame time in seconds, line of 'Frame Time:')."""
     lines.expect("MOTION")
     tokens = lines.next_tokens("'Frames:'")
-    frames_line = lines.i
     if tokens[0] != "Frames:" or len(tokens) != 2:
         raise lines.error("expected 'Frames: N'")
     try:
         n_frames = int(tokens[1])
     except ValueError:
         raise lines.error(f"frame count {tokens[1]!r} is not a whole number") from None
+    if n_frames < 0:
+        raise lines.error(f"frame count {n_frames} is negative")
     tokens = lines.next_tokens("'Frame Time:'")
+    time_line = lines.i
     if tokens[:2] != ["Frame", "Time:"] or len(tokens) != 3:
         raise lines.error("expected 'Frame Time: SECONDS'")
     try:
@@ -184,28 +207,31 @@ def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float, in
         raise lines.error(f"frame time {tokens[2]!r} is not a number") from None
     first = lines.i  # 0-based index of the first motion line
     rows = lines.lines[first:]
-    # Fast path: numpy's C parser checks every row's column count; only on failure do
-    # we walk the lines in Python to say exactly which line is wrong and how.
-    try:
-        data = np.loadtxt(rows, dtype=np.float64, comments=None, ndmin=2)
-    except ValueError:
-        data = None
-    if data is not None and n_channels > 0 and data.shape[1:] == (n_channels,):
-        if data.shape[0] == n_frames:
-            return data, frame_time, frames_line
-        if data.shape[0] == n_frames - 1 and n_frames > 1:
-            # Some exporters (two of the CMU PFNN clips) count one frame too many while
-            # every line present is complete: keep the frames, say so.
-            log.warning("%s: header says %d frames, the file has %d complete frames; using %d",
-                        lines.source, n_frames, n_frames - 1, n_frames - 1)
-            return data, frame_time, frames_line
-    if n_channels == 0 and not any(r.strip() for r in rows):
-        return np.zeros((n_frames, 0)), frame_time, frames_line
+    if not any(r.strip() for r in rows):
+        if n_frames == 0 or n_channels == 0:
+            return np.zeros((n_frames, n_channels)), frame_time, time_line
+    elif n_channels > 0:
+        # Fast path: numpy's C parser checks every row's column count; only on
+        # failure do we walk the lines in Python to say which line is wrong and how.
+        try:
+            data = np.loadtxt(rows, dtype=np.float64, comments=None, ndmin=2)
+        except ValueError:
+            data = None
+        if data is not None and data.shape[1] == n_channels and np.isfinite(data).all():
+            if data.shape[0] == n_frames:
+                return data, frame_time, time_line
+            if data.shape[0] == n_frames - 1 and n_frames > 1:
+                # Some exporters (two of the CMU PFNN clips) count one frame too many
+                # while every line present is complete: keep the frames, say so.
+                log.warning("%s: header says %d frames, the file has %d complete frames; using %d",
+                            lines.source, n_frames, n_frames - 1, n_frames - 1)
+                return data, frame_time, time_line
     _diagnose_motion(lines, rows, first, n_frames, n_channels)
     raise AssertionError("unreachable: diagnosis must raise")  # pragma: no cover
 
 
 def _diagnose_motion(lines: _Lines, rows: list[str], first: int, n_frames: int, n_channels: int) -> None:
+    """Raise the BVHError that says what is wrong with the motion lines."""
     seen = 0
     for k, row in enumerate(rows):
         tokens = row.split()
@@ -217,10 +243,8 @@ def _diagnose_motion(lines: _Lines, rows: list[str], first: int, n_frames: int, 
         if len(tokens) != n_channels:
             raise lines.error(f"frame {seen} has {len(tokens)} values, the hierarchy declares {n_channels} channels", lineno)
         for col, t in enumerate(tokens):
-            try:
-                float(t)
-            except ValueError:
-                raise lines.error(f"frame {seen}, value {col + 1}: {t!r} is not a number", lineno) from None
+            if not _NUMBER.match(t):
+                raise lines.error(f"frame {seen}, value {col + 1}: {t!r} is not a finite number", lineno)
         seen += 1
     raise lines.error(f"truncated motion: 'Frames: {n_frames}' but only {seen} frames present", first + len(rows))
 
@@ -253,12 +277,12 @@ def parse_bvh(
     """
     lines = _Lines(text, source)
     joints, end_sites = _parse_hierarchy(lines)
-    n_channels = sum(len(j.channels or ()) for j in joints)
-    data, header_ft, frames_line = _parse_motion(lines, n_channels)
+    n_channels = sum(len(j.channels) for j in joints)
+    data, header_ft, time_line = _parse_motion(lines, n_channels)
     if frame_time is None:
         frame_time = header_ft
     if not frame_time > 0:
-        raise BVHError(source, frames_line + 1, f"frame time must be positive, got {frame_time}")
+        raise BVHError(source, time_line, f"frame time must be positive, got {frame_time}")
 
     offsets_file = np.array([j.offset for j in joints], dtype=np.float64)
     n_frames = data.shape[0]
@@ -267,7 +291,7 @@ def parse_bvh(
     col = 0
     for j, joint in enumerate(joints):
         rot_cols, rot_axes = [], ""
-        for c in joint.channels or ():
+        for c in joint.channels:
             if c in POSITION_CHANNELS:
                 translations[:, j, POSITION_CHANNELS.index(c)] = data[:, col]
             else:
@@ -276,16 +300,17 @@ def parse_bvh(
             col += 1
         if rot_cols:
             rotations[:, j] = quat.from_euler(data[:, rot_cols], rot_axes)
-    scale = _scale_for(units, translations, source)
-    translations *= scale
-    skeleton = Skeleton(
+    file_skeleton = Skeleton(
         names=tuple(j.name for j in joints),
         parents=np.array([j.parent for j in joints], dtype=np.int64),
-        offsets=offsets_file * scale,
-        channels=tuple(j.channels or () for j in joints),
+        offsets=offsets_file,
+        channels=tuple(j.channels for j in joints),
         end_parents=np.array([p for p, _ in end_sites], dtype=np.int64),
-        end_offsets=np.array([o for _, o in end_sites], dtype=np.float64).reshape(-1, 3) * scale,
+        end_offsets=np.array([o for _, o in end_sites], dtype=np.float64).reshape(-1, 3),
     )
+    scale = _scale_for(units, file_skeleton, translations, source)
+    translations *= scale
+    skeleton = dataclasses.replace(file_skeleton, offsets=offsets_file * scale, end_offsets=file_skeleton.end_offsets * scale)
     return Motion(skeleton, rotations, translations, float(frame_time), source)
 
 
@@ -299,7 +324,7 @@ def read_bvh(path: str | os.PathLike, *, frame_time: float | None = None, units:
     """
     source = os.fspath(path)
     try:
-        with open(source, encoding="utf-8", errors="strict", newline=None) as f:
+        with open(source, encoding="utf-8-sig", errors="strict", newline=None) as f:
             text = f.read()
     except UnicodeDecodeError as e:
         raise BVHError(source, None, f"not a text file ({e.reason} at byte {e.start})") from None
@@ -343,7 +368,10 @@ def format_bvh(motion: Motion, *, units: str | float = "cm", precision: int = 6)
     def vec(v: np.ndarray) -> str:
         return " ".join(f"{x / scale:.{precision}f}" for x in v)
 
+    order: list[int] = []  # joints as written: the motion columns must follow this order
+
     def emit(j: int, depth: int) -> None:
+        order.append(j)
         pad = "\t" * depth
         kind = "ROOT" if sk.parents[j] < 0 else "JOINT"
         out.append(f"{pad}{kind} {sk.names[j]}")
@@ -358,7 +386,8 @@ def format_bvh(motion: Motion, *, units: str | float = "cm", precision: int = 6)
 
     emit(0, 0)
     columns = []
-    for j, chans in enumerate(channels):
+    for j in order:
+        chans = channels[j]
         rot_axes = "".join(c[0] for c in chans if c in ROTATION_CHANNELS)
         euler = quat.to_euler(motion.rotations[:, j], rot_axes) if rot_axes else None
         r = 0

@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.output and not args.output.endswith((".npz", ".csv")):
         raise ConfigError(f"--output {args.output!r}: the file name must end in .npz or .csv")
     motion = read_bvh(resolve_bvh(args.bvh), frame_time=args.frame_time, units=args.units)
-    jm = load_joint_map(args.joint_map, motion.skeleton) if args.joint_map else detect_joint_map(motion.skeleton)
+    jm = load_joint_map(args.joint_map, motion.skeleton) if args.joint_map else detect_joint_map(motion.skeleton, motion.source)
     noise = NoiseModel.level(args.noise, misalign_deg=args.misalign, seed=args.seed)
     stream = synthesize_imu(motion, joint_map=jm, placement=SensorPlacement(), noise=noise, rate=args.rate)
     config = ImuFeatureConfig(gravity_direction=args.gravity_direction)

@@ -55,7 +55,7 @@ def foot_contacts(
     motion: Motion, joint_map: JointMap | None = None, thresholds: ContactThresholds = ContactThresholds()
 ) -> FootContacts:
     """Heel and toe contacts of both feet at every frame of ``motion``."""
-    jm = joint_map or detect_joint_map(motion.skeleton)
+    jm = joint_map or detect_joint_map(motion.skeleton, motion.source)
     rot_g, pos_g = motion.forward_kinematics()
     leg = jm.leg_length()
     contacts, heights, speeds = {}, {}, {}

@@ -30,7 +30,7 @@ class Frames:
         Frame labels ``origin + k / rate``, seconds.
     values : ndarray, shape (M, C)
         Mean of the samples in each bin. A bin with no samples repeats the previous
-        frame's values (zeros before the first) and has ``counts == 0``.
+        frame's values and has ``counts == 0``.
     counts : ndarray of int, shape (M,)
         Samples averaged into each frame.
     """
@@ -62,25 +62,35 @@ class Decimator:
         Output frame rate, Hz.
     origin : float, optional
         Time of frame 0, seconds; the first sample's time when omitted.
+    max_gap : float
+        A forward jump in sample time larger than this (seconds), or a backward one
+        larger than a frame, is a discontinuity, not a gap: the open bin is closed
+        and the bins restart at the new time with the next frame number, instead of
+        emitting thousands of empty frames (or dropping every later sample as late).
 
     Attributes
     ----------
     late : int
         Samples dropped because their time fell before the bin already open
-        (a timestamp that went backwards).
+        (a timestamp that went backwards by less than a frame).
+    discontinuities : int
+        Jumps larger than ``max_gap``.
     """
 
-    def __init__(self, channels: int, rate: float = 30.0, origin: float | None = None) -> None:
+    def __init__(self, channels: int, rate: float = 30.0, origin: float | None = None, max_gap: float = 10.0) -> None:
         if not rate > 0:
             raise ValueError("rate must be positive")
         self.channels = channels
         self.rate = float(rate)
         self.origin = origin
+        self.max_gap = max_gap
         self.late = 0
+        self.discontinuities = 0
         self._k: int | None = None  # index of the open bin
         self._sum = np.zeros(channels)
         self._n = 0
-        self._hold = np.zeros(channels)
+        self._last_t: float | None = None
+        self._next_index = 0  # first frame number after a discontinuity
 
     def _bin(self, t: np.ndarray) -> np.ndarray:
         return np.floor((t - self.origin) * self.rate + 0.5).astype(np.int64)
@@ -105,21 +115,46 @@ class Decimator:
             return Frames.concatenate([], self.channels)
         if self.origin is None:
             self.origin = float(t[0])
+        previous = np.concatenate(([t[0] if self._last_t is None else self._last_t], t[:-1]))
+        step = t - previous
+        jumps = np.flatnonzero((step > self.max_gap) | (step < -1.0 / self.rate))
+        if len(jumps) == 0:
+            return self._push_continuous(t, x)
+        out, start = [], 0
+        for j in jumps:
+            out.append(self._push_continuous(t[start:j], x[start:j]))
+            out.append(self._restart(float(t[j])))
+            start = j
+        out.append(self._push_continuous(t[start:], x[start:]))
+        return Frames.concatenate(out, self.channels)
+
+    def _restart(self, t: float) -> Frames:
+        """A discontinuity at ``t``: close the open bin, put the next frame number at ``t``."""
+        self.discontinuities += 1
+        closed = self.flush()
+        next_index = int(closed.index[-1]) + 1 if len(closed) else self._next_index
+        self.origin = t - next_index / self.rate
+        self._last_t = t
+        return closed
+
+    def _push_continuous(self, t: np.ndarray, x: np.ndarray) -> Frames:
+        if len(t) == 0:
+            return Frames.concatenate([], self.channels)
         k = self._bin(t)
         floor = np.maximum.accumulate(np.concatenate(([self._k if self._k is not None else k[0]], k)))[:-1]
         keep = k >= floor
         self.late += int(np.count_nonzero(~keep))
-        k, x = k[keep], x[keep]
+        k, x, t = k[keep], x[keep], t[keep]
         if len(k) == 0:
             return Frames.concatenate([], self.channels)
+        self._last_t = float(t[-1])
         if self._k is None:
             self._k = int(k[0])
         starts = np.flatnonzero(np.diff(k, prepend=k[0] - 1))
-        bins = k[starts]
         sums = np.add.reduceat(x, starts, axis=0)
-        ns = np.diff(np.append(starts, len(k)))
+        counts = np.diff(np.append(starts, len(k)))
         out = []
-        for b, s, n in zip(bins, sums, ns):
+        for b, s, n in zip(k[starts], sums, counts):
             if b == self._k:
                 self._sum += s
                 self._n += int(n)
@@ -129,18 +164,12 @@ class Decimator:
         return Frames.concatenate(out, self.channels)
 
     def _close(self, next_bin: int) -> Frames:
-        """Emit the open bin and the empty bins up to ``next_bin`` (exclusive)."""
-        assert self._k is not None
-        first = self._k
-        m = next_bin - first
-        values = np.empty((m, self.channels))
-        counts = np.zeros(m, dtype=np.int64)
-        if self._n:
-            self._hold = self._sum / self._n
-        values[0] = self._hold
-        values[1:] = self._hold
+        """Emit the open bin (never empty) and the empty bins up to ``next_bin``."""
+        assert self._k is not None and self._n > 0
+        index = np.arange(self._k, next_bin, dtype=np.int64)
+        counts = np.zeros(len(index), dtype=np.int64)
         counts[0] = self._n
-        index = np.arange(first, next_bin, dtype=np.int64)
+        values = np.tile(self._sum / self._n, (len(index), 1))
         return Frames(index, self.origin + index / self.rate, values, counts)
 
     def flush(self) -> Frames:
@@ -148,12 +177,13 @@ class Decimator:
         if self._k is None:
             return Frames.concatenate([], self.channels)
         frame = self._close(self._k + 1)
+        self._next_index = self._k + 1
         self._k, self._sum, self._n = None, np.zeros(self.channels), 0
         return frame
 
 
-def decimate(t: np.ndarray, x: np.ndarray, rate: float = 30.0, origin: float | None = None) -> Frames:
+def decimate(t: np.ndarray, x: np.ndarray, rate: float = 30.0, origin: float | None = None, max_gap: float = 10.0) -> Frames:
     """Decimate a whole recording at once (a :class:`Decimator` fed and flushed)."""
     x = np.asarray(x, dtype=np.float64)
-    d = Decimator(x.shape[1], rate, origin)
+    d = Decimator(x.shape[1], rate, origin, max_gap)
     return Frames.concatenate([d.push(t, x), d.flush()], x.shape[1])

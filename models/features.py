@@ -28,7 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from gaitcast.models import quat
-from gaitcast.models.decimate import Decimator, Frames
+from gaitcast.errors import DataError
+from gaitcast.models.decimate import Frames, decimate
 from gaitcast.models.joint_map import JointMap, detect_joint_map
 from gaitcast.models.skeleton import Motion
 from gaitcast.models.virtual_imu import UP, ImuStream
@@ -90,7 +91,9 @@ def imu_frame_features(values: np.ndarray, config: ImuFeatureConfig) -> np.ndarr
     return y
 
 
-def imu_features(stream: ImuStream, config: ImuFeatureConfig = ImuFeatureConfig(), origin: float = 0.0) -> tuple[Frames, np.ndarray]:
+def imu_features(
+    stream: ImuStream, config: ImuFeatureConfig = ImuFeatureConfig(), origin: float = 0.0, n_frames: int | None = None
+) -> tuple[Frames, np.ndarray]:
     """30 Hz IMU features of a whole stream.
 
     Parameters
@@ -99,16 +102,28 @@ def imu_features(stream: ImuStream, config: ImuFeatureConfig = ImuFeatureConfig(
     config : ImuFeatureConfig
     origin : float
         Time of frame 0, seconds (0: aligned with the take's first mocap frame).
+    n_frames : int, optional
+        Keep exactly this many frames (the pose features' count: the last IMU bin
+        can reach half a frame past the take's last mocap frame).
 
     Returns
     -------
     frames : Frames
-        The decimation (times, sample counts per frame).
+        The decimation (times, sample counts per frame). The first and last frames
+        average fewer samples (their bins hang over the take's ends).
     features : ndarray, shape (M, D)
+
+    Raises
+    ------
+    DataError
+        The stream is shorter than ``n_frames`` frames.
     """
-    d = Decimator(config.sample_channels, FRAME_RATE, origin)
     channels = imu_sample_channels(stream.accel, stream.gyro, stream.quat, config)
-    frames = Frames.concatenate([d.push(stream.t, channels), d.flush()], config.sample_channels)
+    frames = decimate(stream.t, channels, FRAME_RATE, origin)
+    if n_frames is not None:
+        if len(frames) < n_frames:
+            raise DataError(f"{stream.meta.get('source', 'IMU stream')}: {len(frames)} IMU frames, {n_frames} needed")
+        frames = Frames(*(getattr(frames, a)[:n_frames] for a in ("index", "times", "values", "counts")))
     return frames, imu_frame_features(frames.values, config)
 
 
@@ -166,7 +181,7 @@ def heading_angle(left_hip: np.ndarray, right_hip: np.ndarray) -> np.ndarray:
 def pose_features(motion: Motion, joint_map: JointMap | None = None) -> PoseFeatures:
     """30 Hz pose features of ``motion`` (resampled to 30 Hz first when needed)."""
     motion = motion.resample(FRAME_RATE)
-    jm = joint_map or detect_joint_map(motion.skeleton)
+    jm = joint_map or detect_joint_map(motion.skeleton, motion.source)
     rot_g, pos_g = motion.forward_kinematics()
     hips = jm.joint("hips")
     heading = np.unwrap(heading_angle(pos_g[:, jm.joint("left_upper_leg")], pos_g[:, jm.joint("right_upper_leg")]))

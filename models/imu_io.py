@@ -66,14 +66,17 @@ def load_imu(path: str | os.PathLike) -> ImuStream:
             with np.load(path, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in ("t", "accel", "gyro", "quat")}
                 meta = json.loads(str(z["meta"]))
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise DataError(f"{path}: IMU file format {meta.get('format_version')!r}, this gaitcast reads {FORMAT_VERSION}")
+        rate = float(meta["rate"])
     except DataError:
         raise
-    except (OSError, ValueError, KeyError, IndexError) as e:
-        raise DataError(f"{path}: cannot read IMU file: {e}") from None
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise DataError(f"{path}: IMU file format {meta.get('format_version')!r}, this gaitcast reads {FORMAT_VERSION}")
+    except (OSError, ValueError, KeyError, IndexError, TypeError, AttributeError) as e:
+        raise DataError(f"{path}: cannot read IMU file: {e!r}") from None
     n = len(arrays["t"])
     for name, width in (("accel", 3), ("gyro", 3), ("quat", 4)):
         if arrays[name].shape != (n, width):
             raise DataError(f"{path}: {name} has shape {arrays[name].shape}, expected ({n}, {width})")
-    return ImuStream(arrays["t"], arrays["accel"], arrays["gyro"], arrays["quat"], float(meta["rate"]), meta)
+    if not (rate > 0 and np.isfinite(arrays["t"]).all() and np.all(np.diff(arrays["t"]) > 0)):
+        raise DataError(f"{path}: the rate must be positive and the sample times increasing")
+    return ImuStream(arrays["t"], arrays["accel"], arrays["gyro"], arrays["quat"], rate, meta)

@@ -168,8 +168,10 @@ def _check_chains(jm: JointMap) -> None:
                 )
 
 
-def detect_joint_map(skeleton: Skeleton) -> JointMap:
+def detect_joint_map(skeleton: Skeleton, source: str | None = None) -> JointMap:
     """The joint map of the first known scheme whose names all occur in ``skeleton``.
+
+    ``source`` (the file the skeleton came from) is named in the error message.
 
     Raises
     ------
@@ -185,8 +187,9 @@ def detect_joint_map(skeleton: Skeleton) -> JointMap:
             reasons.append(f"{scheme}: no {', '.join(sorted(set(absent))[:3])}")
             continue
         return _resolve(skeleton, names, scheme)
+    where = f"{source}: " if source else ""
     raise JointMapError(
-        f"cannot map the joints of this skeleton (root {skeleton.names[0]!r}, {skeleton.num_joints} joints) to body parts "
+        f"{where}cannot map the joints of this skeleton (root {skeleton.names[0]!r}, {skeleton.num_joints} joints) to body parts "
         f"({'; '.join(reasons)}); pass a joint map file"
     )
 

@@ -182,9 +182,10 @@ class Motion:
         """The motion at ``rate`` frames per second over the same time span.
 
         Rotations are slerped and translations linearly interpolated between the two
-        neighbouring frames; a motion already at ``rate`` is returned unchanged.
+        neighbouring frames; a motion already at ``rate`` (to 1e-4, as header frame
+        times are rounded: 0.0333333) is returned unchanged.
         """
-        if abs(rate * self.frame_time - 1.0) < 1e-6:
+        if abs(rate * self.frame_time - 1.0) < 1e-4:
             return self
         n_out = int(np.floor(self.duration * rate + 1e-9)) + 1
         t = np.arange(n_out) / rate / self.frame_time  # in input frames

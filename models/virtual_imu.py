@@ -4,12 +4,14 @@ No data set here recorded a real IMU alongside full-body capture, so the trainin
 signal is synthesised from the motion (method.md section 3):
 
 1. Forward kinematics at the mocap rate gives the lower-leg segment's frame (the
-   knee joint's global rotation) and the knee, ankle and toe positions.
+   knee joint's global rotation) and the knee and ankle positions.
 2. The sensor frame is anatomical and rigid with the shin: +Y along the shin towards
    the knee, +Z anterior (out of the front of the shin), +X = Y x Z (towards the
-   person's left). Its fixed rotation relative to the bone frame is the mean, over
-   the take, of the frame built from knee, ankle and toe positions; a skeleton's
-   bone axes are arbitrary (Bandai bones point along X, CMU along Y), this is not.
+   person's left). A skeleton's bone axes are arbitrary (Bandai bones point along
+   X, CMU along Y), so the fixed rotation from the bone frame to this frame is
+   derived from the skeleton (:func:`segment_mount`): +Y is the bone's own axis, +X
+   the knee's hinge axis. Both are fixed in the bone, so every take of a skeleton
+   gets the same mount (to half a degree on the Bandai set).
    ``SensorPlacement.mount_deg`` rotates the sensor further on the leg.
 3. The sensor point sits ``along`` of the way from knee to ankle, ``forward`` metres
    in front of the bone.
@@ -17,18 +19,21 @@ signal is synthesised from the motion (method.md section 3):
    rotation spline (scipy's ``RotationSpline``: piecewise slerp would make the gyro
    step at every mocap frame), then differentiated: specific force
    ``a = R^T (p'' - g)``, ``g = (0, -9.81, 0)``, and body-frame angular rate.
-5. The noise model adds white noise, a random-walk gyro bias and a fixed mounting
-   misalignment about a random axis; every parameter is recorded.
+5. The noise model adds white noise (given as a density, so the 30 Hz features see
+   the same noise at any native rate), a random-walk gyro bias and a fixed mounting
+   misalignment about a random axis; every parameter, the derived mount and the
+   drawn misalignment axis are recorded in ``ImuStream.meta``.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import RotationSpline
 
+from gaitcast.errors import DataError
 from gaitcast.models import quat
 from gaitcast.models.joint_map import JointMap, detect_joint_map
 from gaitcast.models.skeleton import Motion
@@ -70,10 +75,10 @@ class NoiseModel:
 
     Attributes
     ----------
-    accel_sigma : float
-        White noise on each accelerometer axis per sample, m/s^2.
-    gyro_sigma : float
-        White noise on each gyro axis per sample, rad/s.
+    accel_density : float
+        Accelerometer white noise density, m/s^2 per sqrt(Hz), each axis.
+    gyro_density : float
+        Gyro white noise density, rad/s per sqrt(Hz), each axis.
     gyro_bias_sigma : float
         Standard deviation of the initial gyro bias, rad/s.
     gyro_bias_walk : float
@@ -84,29 +89,31 @@ class NoiseModel:
         Seed of the noise generator (the same seed gives the same noise).
     """
 
-    accel_sigma: float = 0.0
-    gyro_sigma: float = 0.0
+    accel_density: float = 0.0
+    gyro_density: float = 0.0
     gyro_bias_sigma: float = 0.0
     gyro_bias_walk: float = 0.0
     misalign_deg: float = 0.0
     seed: int = 0
 
-    # Levels sized from 3-Space datasheet orders of magnitude (gyro noise ~0.03 deg/s
-    # /sqrt(Hz), accelerometer ~0.02 m/s^2 rms) and a badly strapped, noisy "high".
     LEVELS = ("none", "low", "high")
 
     @classmethod
     def level(cls, name: str, *, misalign_deg: float = 0.0, seed: int = 0) -> NoiseModel:
-        """A named noise level: ``"none"``, ``"low"`` or ``"high"``."""
+        """A named noise level: ``"none"``, ``"low"`` or ``"high"``.
+
+        "low" is of the order of a 3-Space datasheet (gyro ~0.03 deg/s/sqrt(Hz),
+        accelerometer ~0.004 m/s^2/sqrt(Hz)) with a little bias; "high" is a badly
+        strapped, vibrating sensor: ten times the white noise and a drifting bias.
+        """
         table = {
             "none": cls(),
-            "low": cls(accel_sigma=0.05, gyro_sigma=0.005, gyro_bias_sigma=0.002, gyro_bias_walk=0.0005),
-            "high": cls(accel_sigma=0.3, gyro_sigma=0.03, gyro_bias_sigma=0.02, gyro_bias_walk=0.003),
+            "low": cls(accel_density=0.004, gyro_density=0.0005, gyro_bias_sigma=0.002, gyro_bias_walk=0.0005),
+            "high": cls(accel_density=0.04, gyro_density=0.005, gyro_bias_sigma=0.02, gyro_bias_walk=0.003),
         }
         if name not in table:
             raise ValueError(f"unknown noise level {name!r}; use one of {', '.join(cls.LEVELS)}")
-        base = table[name]
-        return cls(base.accel_sigma, base.gyro_sigma, base.gyro_bias_sigma, base.gyro_bias_walk, misalign_deg, seed)
+        return replace(table[name], misalign_deg=misalign_deg, seed=seed)
 
 
 @dataclass
@@ -141,29 +148,55 @@ class ImuStream:
         return len(self.t)
 
 
-def _normalize(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+def _rest_forward_axis(joint_map: JointMap, placement: SensorPlacement, y: np.ndarray) -> np.ndarray:
+    """The body's forward direction in the rest pose, in the bone frame (which is the
+    world frame at rest), orthogonal to ``y``: the fallback for a still joint."""
+    sk = joint_map.skeleton
+    rot, pos = sk.forward_kinematics(quat.identity((1, sk.num_joints)), sk.offsets[None].copy())
+    at = {p: joint_map.positions(rot, pos, p)[0] for p in ("hips", "head", "left_upper_leg", "right_upper_leg")}
+    forward = np.cross(at["left_upper_leg"] - at["right_upper_leg"], at["head"] - at["hips"])
+    z = forward - np.dot(forward, y) * y
+    if np.linalg.norm(z) < 0.1 * np.linalg.norm(forward):
+        raise DataError(f"{placement.part}: the segment points forward in the rest pose and its joint never bends: cannot tell its front")
+    return z / np.linalg.norm(z)
 
 
-def shin_mount(global_rot: np.ndarray, proximal: np.ndarray, distal: np.ndarray, toes: np.ndarray, bone: int) -> np.ndarray:
-    """Fixed rotation from the bone frame to the anatomical shin frame, shape (4,).
+def segment_mount(motion: Motion, joint_map: JointMap, placement: SensorPlacement) -> np.ndarray:
+    """Fixed rotation from a segment's bone frame to its anatomical frame, shape (4,).
 
-    Parameters
-    ----------
-    global_rot : ndarray, shape (F, J, 4)
-    proximal, distal, toes : ndarray, shape (F, 3)
-        Knee, ankle and toe positions, metres.
-    bone : int
-        Joint index of the segment (the knee joint).
+    +Y is the segment's axis (distal -> proximal joint, fixed in the bone frame).
+    +X is the flexion axis of the segment's proximal joint (the knee's hinge): the
+    principal axis of the joint's rotations over the take relative to its first
+    frame, signed to point to the body's left. +Z = X x Y, anterior. The hinge axis
+    is a property of the skeleton, not of the motion: over every Bandai take the
+    derived mount varies by about half a degree, standing takes included. A joint
+    that does not move at all (under 0.25 degrees RMS) has no measurable hinge; the
+    body's forward direction in the rest pose is used instead (right for skeletons
+    whose rest pose faces forward, such as the CMU ones and synthetic test bodies).
+
+    Raises
+    ------
+    DataError
+        Neither the hinge nor the rest pose defines the segment's front.
     """
-    y = _normalize(proximal - distal)
-    foot = toes - distal
-    z = _normalize(foot - np.sum(foot * y, axis=-1, keepdims=True) * y)
-    x = np.cross(y, z)
-    anatomical = quat.from_matrix(np.stack((x, y, z), axis=-1))
-    per_frame = quat.multiply(quat.conjugate(global_rot[:, bone]), anatomical)
-    per_frame = quat.align_hemisphere(per_frame, per_frame[0])
-    return quat.normalize(per_frame.mean(axis=0))
+    sk = motion.skeleton
+    joint, child = joint_map.joint(placement.part), joint_map.joint(placement.child)
+    y = -sk.offsets[child] / np.linalg.norm(sk.offsets[child])
+    q = motion.rotations[:, joint]
+    bend = quat.log(quat.multiply(quat.conjugate(q[:1]), q))
+    _, sv, vt = np.linalg.svd(bend, full_matrices=False)
+    if sv[0] / np.sqrt(len(bend)) >= np.radians(0.25):
+        axis = vt[0] - np.dot(vt[0], y) * y
+        rot_g, pos_g = motion.forward_kinematics()
+        left = joint_map.positions(rot_g, pos_g, "left_upper_leg") - joint_map.positions(rot_g, pos_g, "right_upper_leg")
+        if np.mean(np.sum(quat.rotate(rot_g[:, joint], axis) * left, axis=1)) < 0:
+            axis = -axis
+        x = axis / np.linalg.norm(axis)
+        z = np.cross(x, y)
+    else:
+        z = _rest_forward_axis(joint_map, placement, y)
+        x = np.cross(y, z)
+    return quat.from_matrix(np.stack((x, y, z), axis=-1))
 
 
 def synthesize_imu(
@@ -192,22 +225,22 @@ def synthesize_imu(
         Samples at ``k / rate`` for every ``k`` inside the take's time span.
     """
     if motion.num_frames < 4:
-        raise ValueError(f"{motion.source}: need at least 4 frames to synthesise an IMU, got {motion.num_frames}")
-    jm = joint_map or detect_joint_map(motion.skeleton)
+        raise DataError(f"{motion.source}: need at least 4 frames to synthesise an IMU, got {motion.num_frames}")
+    jm = joint_map or detect_joint_map(motion.skeleton, motion.source)
     rot_g, pos_g = motion.forward_kinematics()
     bone = jm.joint(placement.part)
     proximal = jm.positions(rot_g, pos_g, placement.part)
     distal = jm.positions(rot_g, pos_g, placement.child)
-    toes_part = placement.child.replace("foot", "toes")
-    toes = jm.positions(rot_g, pos_g, toes_part)
 
-    anatomical = quat.multiply(rot_g[:, bone], shin_mount(rot_g, proximal, distal, toes, bone))
+    anatomical_mount = segment_mount(motion, jm, placement)
+    anatomical = quat.multiply(rot_g[:, bone], anatomical_mount)
     point = proximal + placement.along * (distal - proximal)
     point = point + placement.forward * quat.rotate(anatomical, np.array([0.0, 0.0, 1.0]))
     mount = quat.from_euler(np.array(placement.mount_deg), "XYZ")
-    rng = np.random.default_rng(noise.seed)
+    # Separate generators: switching misalignment on must not change the noise drawn.
+    noise_rng = np.random.default_rng([noise.seed, 0])
+    axis = quat.normalize(np.random.default_rng([noise.seed, 1]).normal(size=3))
     if noise.misalign_deg:
-        axis = _normalize(rng.normal(size=3))
         mount = quat.multiply(mount, quat.from_axis_angle(axis, np.radians(noise.misalign_deg)))
     sensor = quat.multiply(anatomical, mount)
 
@@ -220,13 +253,15 @@ def synthesize_imu(
     gyro = spline(t, 1)
     accel = quat.rotate(quat.conjugate(q), accel_world + GRAVITY * UP)
 
-    if noise.accel_sigma:
-        accel = accel + rng.normal(scale=noise.accel_sigma, size=accel.shape)
-    if noise.gyro_sigma:
-        gyro = gyro + rng.normal(scale=noise.gyro_sigma, size=gyro.shape)
+    # White noise of density N (per sqrt(Hz)) sampled at `rate` has sigma N sqrt(rate / 2).
+    bandwidth = np.sqrt(rate / 2.0)
+    if noise.accel_density:
+        accel = accel + noise_rng.normal(scale=noise.accel_density * bandwidth, size=accel.shape)
+    if noise.gyro_density:
+        gyro = gyro + noise_rng.normal(scale=noise.gyro_density * bandwidth, size=gyro.shape)
     if noise.gyro_bias_sigma or noise.gyro_bias_walk:
-        bias0 = rng.normal(scale=noise.gyro_bias_sigma, size=3)
-        steps = rng.normal(scale=noise.gyro_bias_walk * np.sqrt(1.0 / rate), size=gyro.shape)
+        bias0 = noise_rng.normal(scale=noise.gyro_bias_sigma, size=3)
+        steps = noise_rng.normal(scale=noise.gyro_bias_walk * np.sqrt(1.0 / rate), size=gyro.shape)
         gyro = gyro + bias0 + np.cumsum(steps, axis=0)
 
     meta = {
@@ -235,5 +270,7 @@ def synthesize_imu(
         "placement": asdict(placement),
         "noise": asdict(noise),
         "joint_map": jm.scheme,
+        "segment_mount": anatomical_mount.round(12).tolist(),
+        "misalign_axis": axis.round(12).tolist() if noise.misalign_deg else None,
     }
     return ImuStream(t, accel, gyro, q, float(rate), meta)

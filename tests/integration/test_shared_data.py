@@ -12,6 +12,14 @@ pytestmark = pytest.mark.data
 PFNN_FRAME_TIME = 1 / 60  # the header's 0.0667 is wrong (data/README.md)
 
 
+def assert_round_trip(m, path, units):
+    write_bvh(path, m, units=units)
+    back = read_bvh(path, units=units, frame_time=m.frame_time)
+    assert back.skeleton.names == m.skeleton.names and back.skeleton.channels == m.skeleton.channels
+    np.testing.assert_allclose(back.translations, m.translations, atol=1e-4)
+    assert np.all(np.abs(np.sum(back.rotations * m.rotations, axis=-1)) > 1 - 1e-8), f"{path}: rotations differ"
+
+
 def test_every_bandai_take_reads(data_dir):
     files = sorted((data_dir / "bandai-namco-2" / "bvh").glob("*.bvh"))
     assert len(files) == 787
@@ -22,8 +30,8 @@ def test_every_bandai_take_reads(data_dir):
         names = names or m.skeleton.names
         assert m.skeleton.names == names, f"{path}: skeleton differs"
         assert m.num_frames > 10
-    jm = detect_joint_map(m.skeleton)
-    assert jm.scheme == "bandai-namco" and 0.75 < jm.leg_length() < 0.85
+        jm = detect_joint_map(m.skeleton)
+        assert jm.scheme == "bandai-namco" and 0.75 < jm.leg_length() < 0.85, path
 
 
 @pytest.mark.parametrize("folder, joints, scheme", [("pfnn-60hz", 43, "cmu-daz"), ("bvh11-120hz", 31, "cmu-31"), ("fairmotion-120hz", 31, "motionbuilder")])
@@ -38,11 +46,7 @@ def test_every_cmu_clip_reads_maps_and_round_trips(data_dir, tmp_path, folder, j
         assert jm.scheme == scheme and 0.7 < jm.leg_length() < 1.0
         _, pos = m.forward_kinematics()
         assert 1.3 < pos[..., 1].max() < 2.0, f"{path}: height {pos[..., 1].max():.2f} m is not human"
-        out = tmp_path / path.name
-        write_bvh(out, m, units="m")
-        back = read_bvh(out, units="m", frame_time=frame_time)
-        np.testing.assert_allclose(back.translations, m.translations, atol=1e-4)
-        assert np.all(np.abs(np.sum(back.rotations * m.rotations, axis=-1)) > 1 - 1e-8)
+        assert_round_trip(m, tmp_path / path.name, units="m")
         s = synthesize_imu(m)
         assert np.isfinite(s.accel).all() and np.isfinite(s.gyro).all()
 
@@ -51,9 +55,4 @@ def test_bandai_round_trip_one_take_per_content(data_dir, tmp_path):
     folder = data_dir / "bandai-namco-2" / "bvh"
     for content in ("walk", "run", "walk-turn-left", "walk-turn-right", "raise-up-both-hands", "wave-both-hands"):
         path = folder / f"dataset-2_{content}_normal_001.bvh"
-        m = read_bvh(path)
-        out = tmp_path / path.name
-        write_bvh(out, m)  # centimetres, like the source
-        back = read_bvh(out)
-        np.testing.assert_allclose(back.translations, m.translations, atol=1e-4)
-        assert np.all(np.abs(np.sum(back.rotations * m.rotations, axis=-1)) > 1 - 1e-8)
+        assert_round_trip(read_bvh(path), tmp_path / path.name, units="cm")  # like the source

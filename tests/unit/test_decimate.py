@@ -46,8 +46,37 @@ def test_gap_gives_empty_frames_that_hold_the_last_value():
 
 def test_late_samples_are_dropped_and_counted():
     d = Decimator(1, origin=0.0)
-    d.push(np.array([0.0, 0.01, 0.1]), np.ones((3, 1)))
-    out = d.push(np.array([0.02, 0.11]), np.full((2, 1), 5.0))  # 0.02 lies in a closed bin
+    d.push(np.array([0.0, 0.01, 0.03]), np.ones((3, 1)))  # bins 0, 0, 1
+    out = d.push(np.array([0.012, 0.04]), np.full((2, 1), 5.0))  # 0.012 lies in closed bin 0
     assert d.late == 1 and len(out) == 0
     f = d.flush()
     assert f.counts[0] == 2 and f.values[0, 0] == pytest.approx(3.0)
+
+
+def test_time_jumps_restart_the_bins_with_contiguous_frame_numbers():
+    d = Decimator(1, origin=0.0, max_gap=10.0)
+    t = np.arange(0, 1, 0.005)
+    first = d.push(t, np.ones((len(t), 1)))
+    # The clock restarts at 0 (backwards), then a glitch an hour ahead, then normal.
+    back = d.push(t[:100], np.ones((100, 1)))
+    glitch = d.push(np.array([3600.0]), np.ones((1, 1)))
+    after = d.push(np.array([0.6, 0.7]), np.ones((2, 1)))
+    f = d.flush()
+    index = np.concatenate([p.index for p in (first, back, glitch, after, f)])
+    np.testing.assert_array_equal(np.diff(index), 1)
+    assert d.discontinuities == 3 and d.late == 0
+    assert len(index) < 80  # no hour of empty frames
+
+
+def test_chunked_with_gap_and_late_equals_sample_by_sample():
+    rng = np.random.default_rng(4)
+    t = np.concatenate((np.arange(0, 1, 0.005), np.arange(1.5, 2.5, 0.005)))
+    t = np.insert(t, 150, t[149] - 0.03)  # one late sample (an earlier, closed bin)
+    x = rng.normal(size=(len(t), 2))
+    whole = decimate(t, x)
+    d = Decimator(2)
+    cuts = np.sort(rng.choice(len(t), 40, replace=False))
+    parts = [d.push(t[a:b], x[a:b]) for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)])] + [d.flush()]
+    for name in ("index", "values", "counts"):
+        np.testing.assert_allclose(np.concatenate([getattr(p, name) for p in parts]), getattr(whole, name), atol=1e-12)
+    assert d.late == 1 and (whole.counts == 0).sum() == 14

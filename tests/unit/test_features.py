@@ -30,12 +30,23 @@ def test_sideways_step_is_lateral_left_positive(motion_factory):
     np.testing.assert_allclose(pf.root_delta, np.tile([0.0, 0.01, 0.0], (n, 1)), atol=1e-12)
 
 
-def test_turning_gives_yaw_delta_and_angular_velocity(motion_factory):
+def test_turning_gives_yaw_delta_and_no_hips_rotation(motion_factory):
     n, w = 90, 0.6
     t = np.arange(n) / 30.0
     pf = pose_features(motion_factory(n, 30.0, hips_rotation=quat.from_axis_angle(Y, w * t)))
     np.testing.assert_allclose(pf.yaw_delta, w / 30.0, atol=1e-12)
     np.testing.assert_allclose(pf.heading, w * t, atol=1e-12)
+    np.testing.assert_allclose(pf.angular_velocity[:, 0], 0.0, atol=1e-9)  # heading removed
+
+
+def test_joint_angular_velocity_in_its_own_frame(motion_factory):
+    n, w = 60, 2.0
+    m = motion_factory(n, 30.0)
+    knee = m.skeleton.index("LowerLeg_L")
+    m.rotations[:, knee] = quat.from_axis_angle(np.array([1.0, 0, 0]), w * np.arange(n) / 30.0)
+    pf = pose_features(m)
+    np.testing.assert_allclose(pf.angular_velocity[:, knee], np.tile([w, 0, 0], (n, 1)), atol=1e-9)
+    np.testing.assert_allclose(np.delete(pf.angular_velocity, knee, axis=1), 0.0, atol=1e-12)
 
 
 def test_features_do_not_depend_on_where_the_take_faced(fixtures):
@@ -72,8 +83,19 @@ def test_pose_features_resample_to_30hz(fixtures):
     assert pf.rotations.shape[0] == int(np.floor(m.duration * FRAME_RATE + 1e-9)) + 1
 
 
+def test_pose_and_imu_frame_counts_agree(fixtures):
+    from gaitcast.models.bvh import read_bvh
+
+    for name in ("cmu31_walk_crlf.bvh", "bandai_run.bvh"):
+        m = read_bvh(fixtures / name)
+        n = len(pose_features(m).heading)
+        frames, y = imu_features(synthesize_imu(m), n_frames=n)
+        assert len(frames) == len(y) == n
+        np.testing.assert_allclose(frames.times, np.arange(n) / 30.0, atol=1e-9)
+
+
 def test_imu_features_frames_align_with_mocap_frames(rest_motion):
-    frames, y = imu_features(synthesize_imu(rest_motion, rate=200.0))
+    frames, y = imu_features(synthesize_imu(rest_motion, rate=200.0), n_frames=rest_motion.num_frames)
     assert len(frames) == rest_motion.num_frames
     np.testing.assert_allclose(frames.times, rest_motion.times, atol=1e-12)
     np.testing.assert_allclose(y, np.tile([0, GRAVITY, 0, 0, 0, 0], (len(y), 1)), atol=1e-9)

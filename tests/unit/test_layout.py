@@ -8,19 +8,26 @@ from pathlib import Path
 import gaitcast.models
 
 
-def _imports(folder: Path) -> set[str]:
+def _imports(folder: Path, package: str) -> set[str]:
+    """Every module a folder's files import, relative imports resolved, and
+    ``from pkg import name`` counted as ``pkg.name`` too."""
     names = set()
     for path in folder.rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Import):
                 names.update(a.name for a in node.names)
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names.add(node.module)
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    parent = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                    base = f"{parent}.{base}" if base else parent
+                names.add(base)
+                names.update(f"{base}.{a.name}" for a in node.names)
     return names
 
 
 def test_models_never_imports_daemon_or_clients():
-    imported = _imports(Path(gaitcast.models.__file__).parent)
+    imported = _imports(Path(gaitcast.models.__file__).parent, "gaitcast.models")
     assert not {n for n in imported if n.startswith(("gaitcast.daemon", "gaitcast.clients"))}
 
 

@@ -15,3 +15,4 @@ def test_quick_start_has_two_commands_and_ci_runs_the_test_one(project_root):
     assert "gaitcast " in main_job and "pytest" in tests
     ci = (project_root / ".ci" / "run").read_text()
     assert f'"{tests}"' in ci, "the README's test command must appear verbatim in .ci/run"
+    assert f'"{main_job}"' in ci, "CI must run the README's main job too"

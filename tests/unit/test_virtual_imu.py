@@ -35,6 +35,43 @@ def test_constant_rotation_about_a_sensor_axis(motion_factory):
     np.testing.assert_allclose(s.gyro, np.tile([0.0, 0.0, w], (len(s), 1)), atol=1e-6)
 
 
+def test_tilted_spin_is_measured_in_the_sensor_frame(motion_factory):
+    # Spin at w about the world vertical while tilted 30 deg about the body's X: the
+    # body-frame rate is Rx(30)^T (0, w, 0) = (0, w cos 30, -w sin 30).
+    w = 1.3
+    t = np.arange(90) / 30.0
+    tilt = quat.from_axis_angle(np.array([1.0, 0, 0]), np.radians(30.0))
+    spin = quat.from_axis_angle(Y, w * t)
+    m = motion_factory(90, 30.0, hips_rotation=quat.multiply(spin, tilt))
+    s = synthesize_imu(m, rate=200.0)
+    expected = [0.0, w * np.cos(np.radians(30)), -w * np.sin(np.radians(30))]
+    np.testing.assert_allclose(s.gyro, np.tile(expected, (len(s), 1)), atol=1e-6)
+
+
+def test_mount_is_the_same_for_every_take_of_a_skeleton(fixtures):
+    from gaitcast.models.bvh import read_bvh
+
+    m = read_bvh(fixtures / "bandai_run.bvh")
+    a = np.array(synthesize_imu(m).meta["segment_mount"])
+    b = np.array(synthesize_imu(m.slice(5, 30)).meta["segment_mount"])
+    angle = np.degrees(np.linalg.norm(quat.log(quat.multiply(quat.conjugate(a), b))))
+    assert angle < 1.0
+
+
+def test_sensor_axes_are_anatomical_on_real_takes(fixtures):
+    # +Z anterior (along the walking direction) and +X to the left, while +Y is up the shin.
+    from gaitcast.models.bvh import read_bvh
+    from gaitcast.models.features import pose_features
+
+    for name in ("bandai_run.bvh", "cmu31_walk_crlf.bvh", "cmu_daz_walk.bvh"):
+        m = read_bvh(fixtures / name, frame_time=1 / 60 if "daz" in name else None)
+        s = synthesize_imu(m, rate=m.rate)  # one sample per mocap frame
+        h = np.interp(s.t, np.arange(len(pose_features(m).heading)) / 30.0, pose_features(m).heading)
+        left = np.stack((np.cos(h), 0 * h, -np.sin(h)), axis=1)
+        x_axis = quat.rotate(s.quat, np.array([1.0, 0, 0]))
+        assert np.mean(np.sum(x_axis * left, axis=1)) > 0.8, name
+
+
 def test_constant_linear_acceleration_reads_it_plus_gravity(motion_factory):
     a = np.array([1.0, 0.5, -2.0])
     t = np.arange(60) / 30.0
@@ -69,8 +106,28 @@ def test_noise_is_seeded_and_misalignment_has_the_stated_angle(rest_motion):
     angle = np.degrees(np.linalg.norm(quat.log(quat.multiply(quat.conjugate(clean.quat), a.quat)), axis=1))
     np.testing.assert_allclose(angle, 10.0, atol=1e-6)
     residual = a.accel - quat.rotate(quat.conjugate(a.quat), np.array([0.0, GRAVITY, 0.0]))
-    assert 0.2 < residual.std() < 0.4, "white accelerometer noise at the 'high' level (0.3 m/s^2)"
+    expected = noisy.accel_density * np.sqrt(200.0 / 2)  # 0.4 m/s^2 at 200 Hz
+    assert abs(residual.std() / expected - 1) < 0.1
     assert a.meta["noise"]["misalign_deg"] == 10.0 and a.meta["noise"]["seed"] == 7
+    assert a.meta["misalign_axis"] is not None
+
+
+def test_noise_in_30hz_features_does_not_depend_on_the_native_rate(rest_motion):
+    from gaitcast.models.features import imu_features
+
+    spread = []
+    for rate in (100.0, 1000.0):
+        s = synthesize_imu(rest_motion, noise=NoiseModel(accel_density=0.05, seed=1), rate=rate)
+        _, y = imu_features(s, n_frames=rest_motion.num_frames)
+        spread.append(y[1:-1, 0].std())  # inner frames: full bins
+    assert abs(spread[1] / spread[0] - 1) < 0.3
+
+
+def test_misalignment_does_not_change_the_noise_drawn(rest_motion):
+    a = synthesize_imu(rest_motion, noise=NoiseModel(gyro_density=0.01, seed=2))
+    b = synthesize_imu(rest_motion, noise=NoiseModel(gyro_density=0.01, seed=2, misalign_deg=5.0))
+    # At rest the gyro reads only noise; misaligned, the same noise in a rotated frame.
+    np.testing.assert_allclose(np.linalg.norm(a.gyro, axis=1), np.linalg.norm(b.gyro, axis=1), atol=1e-12)
 
 
 def test_unknown_noise_level():
