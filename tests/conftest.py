@@ -7,7 +7,11 @@ fixture and skip, with the reason, when it is absent.
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +22,80 @@ from gaitcast.models.skeleton import Motion, Skeleton
 
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
+
+
+HARDWARE_REASON = "needs a real 3-Space sensor: pytest -m hardware --serial-url=/dev/ttyACM0"
+
+
+def pytest_addoption(parser):
+    parser.addoption("--serial-url", default=None, help="pyserial URL of a real 3-Space sensor for the hardware tests")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--serial-url"):
+        return
+    skip = pytest.mark.skip(reason=HARDWARE_REASON)
+    for item in items:
+        if "hardware" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def serial_url(request) -> str:
+    """The real sensor's URL (hardware tests only)."""
+    url = request.config.getoption("--serial-url")
+    if not url:
+        pytest.skip(HARDWARE_REASON)
+    return url
+
+
+class Emulator:
+    """``gaitcast emulate`` as a real subprocess; ``url`` is the device it printed."""
+
+    def __init__(self, *args: str, timeout: float = 30.0) -> None:
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "gaitcast", "emulate", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        deadline = time.monotonic() + timeout
+        self.url = ""
+        while not self.url and time.monotonic() < deadline and self.process.poll() is None:
+            self.url = self.process.stdout.readline().strip()
+        if not self.url:
+            self.stop()
+            raise RuntimeError(f"emulator did not start: {self.stderr}")
+        self.stderr = ""
+
+    def stop(self) -> dict:
+        """Terminate; return the stats it logged."""
+        if self.process.poll() is None:
+            self.process.terminate()
+        try:
+            _, self.stderr = self.process.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            _, self.stderr = self.process.communicate()
+        for line in reversed((self.stderr or "").splitlines()):
+            if "emulator stats " in line:
+                return json.loads(line.split("emulator stats ", 1)[1])
+        return {}
+
+
+@pytest.fixture
+def emulator():
+    """Start emulators with ``emulator(*args)``; all are stopped after the test."""
+    started: list[Emulator] = []
+
+    def start(*args: str) -> Emulator:
+        e = Emulator(*args)
+        started.append(e)
+        return e
+
+    yield start
+    for e in started:
+        e.stop()
 
 
 def _data_dir() -> Path:

@@ -1,0 +1,424 @@
+"""The 3-Space driver (firmware 2.x) over any pyserial URL.
+
+``/dev/ttyACM0``, ``socket://127.0.0.1:7000`` or an emulator's pty all work: the
+device is a URL (``serial.serial_for_url``). A reader thread owns the port:
+
+1. connect: stop any running session (``F7 56 56``) and drain until the port is
+   quiet; identify with firmware version, hardware version and serial number (bare
+   F7 replies, each checked and retried); set the response header to 0x4F and read
+   it back; from then on every command uses F9 and its framed reply: stream slots
+   (untared orientation, corrected gyro, corrected accelerometer), timing (interval
+   from the native rate, forever, no delay), axis directions (0x20: gaitcast's
+   right-handed sensor frame), start streaming.
+2. stream: blocking reads with a short timeout, bytes fed to the sans-I/O parser
+   (:class:`gaitcast.protocol.threespace.ResponseParser`), stream packets turned
+   into :class:`ImuSample` (m/s^2, rad/s, w-first quaternion, sensor time unwrapped
+   and validated, mapped to the host's monotonic clock).
+3. trouble: a vanished port, a read error or no packet for ``stall_timeout``
+   (the firmware stops silently on overflow) ends the session; the thread reports
+   ``reconnecting`` and retries with exponential backoff, forever, until stopped.
+
+Every wait has a deadline; nothing sleeps in the hope that bytes will have arrived.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import struct
+import threading
+import time
+from collections import deque
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import serial
+
+from gaitcast.daemon.sensor_clock import HostClockMap, SensorTimeline
+from gaitcast.errors import DeviceError
+from gaitcast.models.virtual_imu import GRAVITY
+from gaitcast.protocol import threespace as ts
+
+log = logging.getLogger(__name__)
+
+SLOTS = ts.DRIVER_SLOTS
+STREAM_FORMAT = ">" + ts.slots_result_format(SLOTS)
+STREAM_SIZE = struct.calcsize(STREAM_FORMAT)
+AXIS_GAITCAST = 0x20  # natural XYZ with X negated: +X left, +Y up the shin, +Z anterior
+
+
+class SensorState(str, enum.Enum):
+    CONNECTING = "connecting"
+    STREAMING = "streaming"
+    RECONNECTING = "reconnecting"
+    STOPPED = "stopped"
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One sensor sample.
+
+    Attributes
+    ----------
+    sensor_time : float
+        Seconds, the sensor's clock unwrapped; monotonic across reconnects.
+    host_time_ns : int
+        The sample time on the host's monotonic clock (``time.monotonic_ns``).
+    receive_ns : int
+        When the packet was read from the port (host monotonic ns).
+    accel : ndarray, shape (3,)
+        Specific force, m/s^2, sensor frame.
+    gyro : ndarray, shape (3,)
+        Angular rate, rad/s, sensor frame.
+    quat : ndarray, shape (4,)
+        Sensor orientation (untared), w-first.
+    """
+
+    sensor_time: float
+    host_time_ns: int
+    receive_ns: int
+    accel: np.ndarray
+    gyro: np.ndarray
+    quat: np.ndarray
+
+
+@dataclass(frozen=True)
+class SensorInfo:
+    firmware: str
+    hardware: str
+    serial: str
+
+
+@dataclass
+class SensorCounters:
+    """What the driver saw. ``corrupt`` counts corruption events (framing lost, or a
+    timestamp rejected); ``corrupt_bytes`` the bytes discarded while resynchronising;
+    ``gaps`` the samples missing by timestamp (lost to corruption, drops or a
+    reconnect); ``dropped`` the samples discarded because nobody consumed them."""
+
+    packets: int = 0
+    samples: int = 0
+    corrupt: int = 0
+    corrupt_bytes: int = 0
+    resyncs: int = 0
+    gaps: int = 0
+    reconnects: int = 0
+    stalls: int = 0
+    timestamp_rejects: int = 0
+    timestamp_wraps: int = 0
+    dropped: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class ThreeSpaceSensor:
+    """A 3-Space sensor streaming in a background thread.
+
+    Parameters
+    ----------
+    url : str
+        pyserial URL of the device.
+    rate : float
+        Native streaming rate, Hz (the stream interval is ``1e6 / rate`` us).
+    axis_directions : int
+        Axis-directions byte sent to the sensor (default: gaitcast's frame).
+    read_timeout : float
+        Seconds a blocking read waits.
+    stall_timeout : float
+        Seconds without a stream packet before the session is restarted.
+    backoff : tuple of float
+        First and largest wait between reconnect attempts, seconds.
+    buffer : int
+        Samples held for the consumer; older ones are dropped (and counted).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        rate: float = 200.0,
+        axis_directions: int = AXIS_GAITCAST,
+        read_timeout: float = 0.02,
+        stall_timeout: float = 1.0,
+        backoff: tuple[float, float] = (0.2, 5.0),
+        buffer: int = 4096,
+    ) -> None:
+        if not 1.0 <= rate <= 1000.0:
+            raise ValueError(f"rate {rate} Hz: a 3-Space streams at 1 to 1000 Hz")
+        self.url = url
+        self.rate = rate
+        self.axis_directions = axis_directions
+        self.read_timeout = read_timeout
+        self.stall_timeout = stall_timeout
+        self.backoff = backoff
+        self.counters = SensorCounters()
+        self.state = SensorState.STOPPED
+        self.info: SensorInfo | None = None
+        self.last_error: str | None = None
+        self._timeline = SensorTimeline(1.0 / rate)
+        self._clock = HostClockMap()
+        self._samples: deque[ImuSample] = deque()
+        self._buffer = buffer
+        self._ready = threading.Condition()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._last_sample_ns: int | None = None
+
+    # ------------------------------------------------------------ public
+
+    def start(self) -> None:
+        """Start the reader thread (it connects, streams and reconnects by itself)."""
+        if self._thread is not None:
+            raise RuntimeError("already started")
+        self._stop.clear()
+        self.state = SensorState.CONNECTING
+        self._thread = threading.Thread(target=self._run, name=f"3space-{self.url}", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop streaming and the thread; returns within about ``timeout`` seconds."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+        self.state = SensorState.STOPPED
+
+    def __enter__(self) -> ThreeSpaceSensor:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def read(self, timeout: float) -> list[ImuSample]:
+        """Every sample received so far; waits up to ``timeout`` s for the first one."""
+        deadline = time.monotonic() + timeout
+        with self._ready:
+            while not self._samples:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return []
+                self._ready.wait(left)
+            out = list(self._samples)
+            self._samples.clear()
+        return out
+
+    def wait_for_state(self, state: SensorState, timeout: float) -> bool:
+        """True once the driver reaches ``state`` within ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        while self.state != state:
+            if time.monotonic() >= deadline:
+                return False
+            self._stop.wait(0.01)
+        return True
+
+    @property
+    def timeline(self) -> SensorTimeline:
+        return self._timeline
+
+    # ------------------------------------------------------------ thread
+
+    def _run(self) -> None:
+        delay = self.backoff[0]
+        while not self._stop.is_set():
+            try:
+                streamed = self._session()
+            except (serial.SerialException, OSError, DeviceError) as e:
+                streamed = False
+                self.last_error = str(e)
+                log.warning("%s: %s", self.url, e)
+            if self._stop.is_set():
+                break
+            if streamed:
+                delay = self.backoff[0]
+            self.state = SensorState.RECONNECTING
+            log.info("%s: reconnecting in %.1f s", self.url, delay)
+            self._stop.wait(delay)
+            delay = min(delay * 2, self.backoff[1])
+        self.state = SensorState.STOPPED
+
+    def _session(self) -> bool:
+        """One connection: set up, stream until trouble. True if it streamed."""
+        self.state = SensorState.CONNECTING
+        port = serial.serial_for_url(self.url, baudrate=115200, timeout=self.read_timeout, write_timeout=1.0)
+        streamed = False
+        try:
+            self._stop_and_drain(port)
+            self.info = self._identify(port)
+            parser, early = self._configure(port)
+            if self._last_sample_ns is not None:
+                gaps = self._timeline.gaps
+                self._timeline.restart((time.monotonic_ns() - self._last_sample_ns) / 1e9)
+                self.counters.gaps += self._timeline.gaps - gaps
+            self._clock.reset()
+            if self._last_sample_ns is not None or self.counters.packets:
+                self.counters.reconnects += 1
+            self.state = SensorState.STREAMING
+            log.info("%s: streaming %g Hz from %s serial %s", self.url, self.rate, self.info.hardware, self.info.serial)
+            streamed = True
+            self._stream(port, parser, early)
+        finally:
+            if self._stop.is_set():
+                try:
+                    port.write(ts.build_command("stop_streaming", header=False))
+                except (serial.SerialException, OSError):
+                    pass  # best effort: the port may already be gone
+            port.close()
+        return streamed
+
+    # ------------------------------------------------------------ set-up
+
+    def _stop_and_drain(self, port: serial.SerialBase, quiet: float = 0.1, deadline: float = 3.0) -> None:
+        """Stop any session and read until the port has been quiet for ``quiet`` s."""
+        end = time.monotonic() + deadline
+        port.write(ts.build_command("stop_streaming", header=False))
+        last_data = time.monotonic()
+        sends = 1
+        while time.monotonic() - last_data < quiet:
+            if self._stop.is_set():
+                raise DeviceError("stopped while connecting")
+            if time.monotonic() > end:
+                if sends >= 3:
+                    raise DeviceError(f"still sending after {sends} stop commands in {deadline:.0f} s")
+                port.write(ts.build_command("stop_streaming", header=False))
+                sends += 1
+                end = time.monotonic() + deadline
+            if port.read(max(1, port.in_waiting)):
+                last_data = time.monotonic()
+        port.reset_input_buffer()
+
+    def _bare(self, port: serial.SerialBase, name: str, timeout: float = 0.5) -> bytes:
+        """Send an F7 command and read its fixed-size reply, within ``timeout``."""
+        cmd = ts.command(name)
+        size = cmd.result_size or 0
+        port.reset_input_buffer()
+        port.write(ts.build_command(cmd.id, header=False))
+        data = bytearray()
+        end = time.monotonic() + timeout
+        while len(data) < size and time.monotonic() < end:
+            data += port.read(size - len(data))
+        if len(data) < size:
+            raise DeviceError(f"no answer to {name} ({len(data)} of {size} bytes in {timeout} s): is this a 3-Space 2.x sensor?")
+        return bytes(data)
+
+    def _checked(self, port: serial.SerialBase, name: str, valid, tries: int = 4) -> bytes:
+        """A bare reply that passes ``valid`` twice in a row (F7 replies have no checksum)."""
+        previous = None
+        for _ in range(tries * 2):
+            reply = self._bare(port, name)
+            if valid(reply):
+                if reply == previous:
+                    return reply
+                previous = reply
+            else:
+                previous = None
+        raise DeviceError(f"{name}: no consistent valid answer in {tries * 2} tries (last {reply!r})")
+
+    def _identify(self, port: serial.SerialBase) -> SensorInfo:
+        def firmware_ok(b: bytes) -> bool:
+            try:
+                time.strptime(b[:9].decode("ascii"), "%d%b%Y")
+                return True
+            except (ValueError, UnicodeDecodeError):
+                return False
+
+        firmware = self._checked(port, "get_firmware_version", firmware_ok)
+        hardware = self._checked(port, "get_hardware_version", lambda b: b.startswith(b"TSS-"))
+        serial_no = self._checked(port, "get_serial_number", lambda b: True)
+        # Set the header bare (which bitfield frames the reply to 0xDD is unverified),
+        # then read it back until it says 0x4F.
+        for _ in range(4):
+            port.write(ts.build_command("set_response_header", ts.DRIVER_HEADER, header=False))
+            if struct.unpack(">I", self._bare(port, "get_response_header"))[0] == ts.DRIVER_HEADER:
+                break
+        else:
+            raise DeviceError("the sensor did not take response header 0x4F")
+        return SensorInfo(
+            firmware=firmware.decode("ascii", "replace"),
+            hardware=hardware.decode("ascii", "replace").strip(),
+            serial=f"{struct.unpack('>I', serial_no)[0]:08X}",
+        )
+
+    def _transact(self, port: serial.SerialBase, parser: ts.ResponseParser, name: str, *params, tries: int = 4) -> list[ts.Response]:
+        """Send an F9 command until its framed reply arrives; returns stream packets
+        that came along."""
+        cmd = ts.command(name)
+        extra: list[ts.Response] = []
+        for _ in range(tries):
+            parser.expect(cmd.id)
+            port.write(ts.build_command(cmd.id, *params))
+            end = time.monotonic() + 0.5
+            while time.monotonic() < end:
+                for r in parser.feed(port.read(max(1, port.in_waiting))):
+                    if r.echo == cmd.id:
+                        if not r.success:
+                            raise DeviceError(f"the sensor refused {name}{params}")
+                        return extra
+                    if r.is_stream:
+                        extra.append(r)
+                if name == "start_streaming" and extra:
+                    return extra  # the ack was lost, but the stream is flowing
+        raise DeviceError(f"no reply to {name} after {tries} tries")
+
+    def _configure(self, port: serial.SerialBase) -> tuple[ts.ResponseParser, list[ts.Response]]:
+        """Slots, timing, axes, start; returns the parser and any early stream packets."""
+        parser = ts.ResponseParser(ts.DRIVER_HEADER)
+        self._transact(port, parser, "set_stream_slots", *ts.slots_bytes(SLOTS))
+        self._transact(port, parser, "set_stream_timing", int(round(1e6 / self.rate)), 0xFFFFFFFF, 0)
+        self._transact(port, parser, "set_axis_directions", self.axis_directions)
+        parser.stream_size = STREAM_SIZE
+        return parser, self._transact(port, parser, "start_streaming")
+
+    # ------------------------------------------------------------ streaming
+
+    def _stream(self, port: serial.SerialBase, parser: ts.ResponseParser, early: list[ts.Response]) -> None:
+        last_packet = time.monotonic()
+        for r in early:
+            self._on_packet(r, time.monotonic_ns())
+        while not self._stop.is_set():
+            data = port.read(max(1, port.in_waiting))
+            now_ns = time.monotonic_ns()
+            discarded, resyncs = parser.corrupt_bytes, parser.resyncs
+            got = False
+            for r in parser.feed(data):
+                if r.is_stream:
+                    got = True
+                    self._on_packet(r, now_ns)
+            self.counters.corrupt_bytes += parser.corrupt_bytes - discarded
+            self.counters.resyncs += parser.resyncs - resyncs
+            self.counters.corrupt += parser.resyncs - resyncs
+            if got:
+                last_packet = time.monotonic()
+            elif time.monotonic() - last_packet > self.stall_timeout:
+                self.counters.stalls += 1
+                raise DeviceError(f"no stream packet for {self.stall_timeout:.1f} s (sensor stopped or overflowed)")
+
+    def _on_packet(self, r: ts.Response, receive_ns: int) -> None:
+        self.counters.packets += 1
+        tl = self._timeline
+        rejects, wraps, gaps = tl.rejected, tl.wraps, tl.gaps
+        t = tl.accept(r.timestamp or 0)
+        self.counters.timestamp_rejects += tl.rejected - rejects
+        self.counters.corrupt += tl.rejected - rejects
+        self.counters.timestamp_wraps += tl.wraps - wraps
+        self.counters.gaps += tl.gaps - gaps
+        if t is None:
+            return
+        x, y, z, w, gx, gy, gz, ax, ay, az = struct.unpack(STREAM_FORMAT, r.data)
+        sample = ImuSample(
+            sensor_time=t,
+            host_time_ns=self._clock.update(t, receive_ns),
+            receive_ns=receive_ns,
+            accel=np.array((ax, ay, az)) * GRAVITY,
+            gyro=np.array((gx, gy, gz)),
+            quat=np.array((w, x, y, z)),
+        )
+        self._last_sample_ns = receive_ns
+        with self._ready:
+            if len(self._samples) >= self._buffer:
+                self._samples.popleft()
+                self.counters.dropped += 1
+            self._samples.append(sample)
+            self.counters.samples += 1
+            self._ready.notify()

@@ -1,0 +1,74 @@
+import numpy as np
+import pytest
+
+from gaitcast.daemon.sensor_clock import U32, HostClockMap, SensorTimeline
+
+
+def test_unwraps_the_u32_microsecond_counter():
+    tl = SensorTimeline(0.005)
+    raw = (U32 - 10_000 + 5000 * np.arange(6)) % U32
+    out = [tl.accept(int(r)) for r in raw]
+    np.testing.assert_allclose(np.diff(out), 0.005)
+    assert tl.wraps == 1 and tl.rejected == 0
+
+
+def test_a_corrupted_timestamp_is_rejected_and_counted():
+    tl = SensorTimeline(0.005)
+    stamps = [0, 5000, 10000, 10000 + (0x40 << 24), 20000, 25000]  # a flipped high byte
+    out = [tl.accept(s) for s in stamps]
+    assert out[3] is None and tl.rejected == 1
+    assert out[4] == 0.02 and tl.gaps == 1  # 15000 is missing
+
+
+def test_backwards_timestamps_are_rejected_and_time_stays_monotonic():
+    tl = SensorTimeline(0.005)
+    out = [tl.accept(s) for s in (0, 5000, 10000, 2000, 15000)]
+    assert out[3] is None and out[4] == 0.015
+
+
+def test_a_real_clock_jump_re_anchors_after_confirmation():
+    tl = SensorTimeline(0.005, confirm=3)
+    before = [tl.accept(s) for s in (0, 5000, 10000)]
+    after = [tl.accept(s) for s in (900_000_000, 900_005_000, 900_010_000, 900_015_000)]
+    assert after[:2] == [None, None] and tl.reanchors == 1 and tl.rejected == 2
+    assert after[2] > before[-1] and after[3] - after[2] == pytest.approx(0.005)
+
+
+def test_restart_continues_after_the_gap():
+    tl = SensorTimeline(0.005)
+    tl.accept(1000)
+    tl.accept(6000)
+    tl.restart(3.0)  # reconnected after 3 s; the sensor's clock started again
+    t = tl.accept(42)
+    assert abs(t - (0.006 + 3.0)) < 1e-9 and tl.gaps == 599
+
+
+def test_host_map_tracks_offset_and_drift():
+    rng = np.random.default_rng(0)
+    drift = 50e-6  # the sensor's clock runs 50 ppm slow
+    sensor_s = np.arange(0, 40, 0.005)
+    true_host_ns = 1e12 + sensor_s * (1 + drift) * 1e9
+    receive = true_host_ns + rng.exponential(2e6, len(sensor_s)) + 0.2e6  # 0.2 ms + queueing
+    m = HostClockMap()
+    mapped = np.array([m.update(s, int(r)) for s, r in zip(sensor_s, receive)])
+    assert np.all(np.diff(mapped) > 0)
+    assert np.all(mapped <= receive)
+    tail = slice(-2000, None)
+    assert np.abs(mapped[tail] - true_host_ns[tail]).max() < 0.5e6  # within 0.5 ms of the truth
+    assert abs(m.drift_ppm - 50.0) < 10.0
+
+
+def test_an_accepted_forward_jump_that_the_next_timestamps_contradict_is_undone():
+    tl = SensorTimeline(0.005)
+    # 10000 arrives as 10000 + 40 ms (a flipped second byte): plausible, so accepted;
+    # the next ones contradict it.
+    stamps = [0, 5000, 50000, 15000, 20000, 25000, 55000, 60000]
+    out = [tl.accept(s) for s in stamps]
+    assert tl.rejected == 1
+    emitted = [t for t in out if t is not None]
+    assert np.all(np.diff(emitted) > 0)
+    # 15000..25000 lie behind the emitted 50000: dropped and counted as missing.
+    assert out[3:6] == [None, None, None]
+    assert out[6:] == [pytest.approx(0.055), pytest.approx(0.06)]
+    received = len(emitted)
+    assert received + tl.gaps == 13  # 0 .. 60000 in 5 ms steps
