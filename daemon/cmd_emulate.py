@@ -11,8 +11,11 @@ anything else), ``--already-streaming`` (a committed session streaming, without
 header, since power-up), ``--timestamp-near-wrap`` (the u32 microsecond clock wraps
 3 s after start), ``--overflow-after S`` (streaming stops silently after S s, as the
 firmware does when its buffer overflows), ``--vanish-after S --vanish-for S`` (the
-port disappears and comes back). A software reset (0xE2) makes the port vanish for
-0.5 s, as a real one re-enumerates.
+sensor is unplugged and plugged back: the port disappears, then the sensor restarts
+from its committed settings with its clock at zero). A software reset (0xE2) makes
+the port vanish for 0.5 s, as a real one re-enumerates. Timing realism:
+``--filter-rate HZ`` stamps packets with the latest filter-loop tick instead of the
+exact send time, ``--drift-ppm X`` makes the sensor's clock run fast.
 
 On exit it logs one line ``emulator stats {...}`` (JSON) on stderr: bytes sent,
 bytes corrupted and dropped, packets, vanishings.
@@ -66,7 +69,9 @@ class Stats:
     bytes_corrupted: int = 0
     bytes_dropped: int = 0
     bytes_unread: int = 0  # written while nobody read the port (pty buffer full)
+    garbage_bytes: int = 0
     packets: int = 0
+    packets_before_first_command: int = 0  # streamed by a session left running
     vanished: int = 0
     overflow_stops: int = 0
 
@@ -215,8 +220,10 @@ class TcpPort:
         return new
 
 
-def _garbage(rng: np.random.Generator) -> bytes:
-    return rng.integers(0, 256, size=int(rng.integers(50, 400)), dtype=np.uint8).tobytes()
+def _garbage(rng: np.random.Generator, stats: Stats) -> bytes:
+    data = rng.integers(0, 256, size=int(rng.integers(50, 400)), dtype=np.uint8).tobytes()
+    stats.garbage_bytes += len(data)
+    return data
 
 
 def run_emulator(
@@ -241,17 +248,19 @@ def run_emulator(
     if ready:
         ready(port.url)
     if faults.garbage_at_connect:
-        port.write(_garbage(rng), stats)
+        port.write(_garbage(rng, stats), stats)
     resets_seen = 0
+    commanded = False
     vanish_at = start + faults.vanish_after if faults.vanish_after is not None else float("inf")
     overflow_at = start + faults.overflow_after if faults.overflow_after is not None else float("inf")
-    stream_started_at: float | None = None
     try:
         while not should_stop():
             now = time.monotonic()
             if duration is not None and now - start >= duration:
                 break
             if now >= vanish_at or sensor.resets > resets_seen:
+                # Unplugged (or reset): the port goes away, the sensor powers off;
+                # back, it starts from its committed settings with a fresh clock.
                 away = faults.vanish_for if now >= vanish_at else 0.5
                 resets_seen = sensor.resets
                 vanish_at = float("inf")
@@ -262,14 +271,11 @@ def run_emulator(
                 while time.monotonic() < back and not should_stop():
                     time.sleep(min(0.05, max(0.0, back - time.monotonic())))
                 port.open()
+                sensor.power_cycle(time.monotonic())
                 if faults.garbage_at_connect:
-                    port.write(_garbage(rng), stats)
+                    port.write(_garbage(rng, stats), stats)
                 continue
-            if sensor.streaming and stream_started_at is None:
-                stream_started_at = now
-            if not sensor.streaming:
-                stream_started_at = None
-            if stream_started_at is not None and now >= overflow_at:
+            if sensor.streaming and now >= overflow_at:
                 sensor.streaming = False  # the firmware stops the session without a word
                 overflow_at = float("inf")
                 stats.overflow_stops += 1
@@ -280,12 +286,15 @@ def run_emulator(
             if readable:
                 data = port.read()
                 if port.new_connection() and faults.garbage_at_connect:
-                    port.write(_garbage(rng), stats)
+                    port.write(_garbage(rng, stats), stats)
                 if data:
+                    commanded = True
                     port.write(wire.apply(sensor.receive(data, now)), stats)
             packets = sensor.stream(now)
             if packets:
                 port.write(wire.apply(packets), stats)
+            if not commanded:
+                stats.packets_before_first_command = sensor.packets_sent
             stats.packets = sensor.packets_sent
     finally:
         port.close()
@@ -321,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overflow-after", type=positive_float, metavar="S")
     p.add_argument("--vanish-after", type=positive_float, metavar="S")
     p.add_argument("--vanish-for", type=positive_float, default=3.0, metavar="S")
+    p.add_argument("--filter-rate", type=positive_float, metavar="HZ", help="stamp packets with the latest filter-loop tick at this rate (default: exact times)")
+    p.add_argument("--drift-ppm", type=float, default=0.0, help="the sensor clock runs this many ppm fast")
     return p
 
 
@@ -352,6 +363,8 @@ def main(argv: list[str] | None = None) -> int:
         boot_time=now,
         timestamp_base=(U32 - 3_000_000) if faults.timestamp_near_wrap else 0,
         committed=committed,
+        filter_rate=args.filter_rate or 0.0,
+        drift_ppm=args.drift_ppm,
     )
     made_folder = None
     if args.tcp is not None:

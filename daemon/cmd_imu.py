@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from gaitcast.daemon.sensor import SensorState, ThreeSpaceSensor
+from gaitcast.daemon.sensor import ThreeSpaceSensor
 from gaitcast.models.decimate import Decimator
 from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_frame_features, imu_sample_channels
 from gaitcast.models.cmd_synth_imu import positive_float
@@ -38,14 +38,16 @@ def main(argv: list[str] | None = None) -> int:
     frames = 0
     first_time = last_time = None
     monotonic_ok = True
+    shown = None
     start = time.monotonic()
     sensor.start()
     try:
         while args.duration is None or time.monotonic() - start < args.duration:
             samples = sensor.read(timeout=0.1)
+            if not args.json and (sensor.state, sensor.last_error) != shown:
+                shown = (sensor.state, sensor.last_error)
+                print(f"[{sensor.state.value}] {sensor.last_error or ''}", file=sys.stderr)
             if not samples:
-                if not args.json and sensor.state != SensorState.STREAMING:
-                    print(f"[{sensor.state.value}] {sensor.last_error or ''}", file=sys.stderr)
                 continue
             t = np.array([s.sensor_time for s in samples])
             if last_time is not None and t[0] <= last_time:
@@ -79,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
             "sensor_span_s": round(span, 6),
             "expected_samples": int(round(span * args.rate)) + 1 if first_time is not None else 0,
             "timestamps_monotonic": monotonic_ok,
-            "drift_ppm": round(sensor._clock.drift_ppm, 2),
+            "drift_ppm": round(sensor.drift_ppm, 2),
             "last_error": sensor.last_error,
         }
         print(json.dumps(summary))

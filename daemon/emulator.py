@@ -40,6 +40,17 @@ FIRMWARE_VERSION = b"01Jan2016A00"
 HARDWARE_VERSION = b"TSS-USB".ljust(24) + b"v2.0".ljust(8)
 NORTH_FIELD = np.array([0.0, -0.35, 0.25])  # gauss, world frame: dipping towards +Z
 AXIS_ORDERS = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+ACCEL_RANGE_G = (2.0, 4.0, 8.0)
+GYRO_RANGE_DPS = (250.0, 500.0, 2000.0)
+# Setters that store one byte after a range check: id -> (setting, largest value).
+_RANGED = {
+    0x10: ("euler_order", 5),
+    0x74: ("axis_directions", 0x3D),
+    0x79: ("accel_range", 2),
+    0x7B: ("filter_mode", 5),
+    0x7D: ("gyro_range", 2),
+    0x7E: ("compass_range", 7),
+}
 
 
 @dataclass
@@ -88,6 +99,10 @@ class EmulatedSensor:
         The timestamp at power-up (``2**32 - 3e6`` for a wrap 3 s in).
     committed : Settings
         The settings stored in flash, loaded at power-up.
+    filter_rate : float
+        Filter-loop rate, Hz: timestamps are those of the latest loop tick (0: exact).
+    drift_ppm : float
+        How much faster than the host the sensor's clock runs.
     """
 
     source: ImuStream
@@ -95,6 +110,8 @@ class EmulatedSensor:
     boot_time: float = 0.0
     timestamp_base: int = 0
     committed: Settings = field(default_factory=Settings)
+    filter_rate: float = 0.0
+    drift_ppm: float = 0.0
 
     def __post_init__(self) -> None:
         self.settings = dataclasses.replace(self.committed)
@@ -113,14 +130,33 @@ class EmulatedSensor:
     # ------------------------------------------------------------ state
 
     def timestamp(self, now: float) -> int:
-        """The sensor's u32 microsecond clock at host time ``now``."""
-        return (self.timestamp_base + int(round((now - self.boot_time) * 1e6))) % U32
+        """The sensor's u32 microsecond clock at host time ``now`` (running
+        ``drift_ppm`` fast, and read at the last filter-loop tick when
+        ``filter_rate`` is set: the header carries the latest sample's time)."""
+        elapsed = (now - self.boot_time) * (1.0 + self.drift_ppm * 1e-6)
+        if self.filter_rate:
+            elapsed = math.floor(elapsed * self.filter_rate + 1e-9) / self.filter_rate
+        return (self.timestamp_base + int(round(elapsed * 1e6))) % U32
+
+    def power_cycle(self, now: float) -> None:
+        """Unplugged and plugged back, or reset: the committed settings, a clock
+        from zero, streaming again only if a running session was committed."""
+        self.boot_time = now
+        self.timestamp_base = 0
+        self.settings = dataclasses.replace(self.committed)
+        self._inbox.clear()
+        self.streaming = False
+        if self.committed.stream_at_boot:
+            self._start_stream(now, self.committed.stream_header_at_boot)
 
     def _sample(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Source accel (m/s^2), gyro (rad/s), orientation (w-first) at ``now``, looped."""
+        """Source accel (m/s^2), gyro (rad/s), orientation (w-first) at ``now``,
+        looped, clipped to the configured ranges as the real sensor's would be."""
         s = self.source
         i = int(round((now - self.boot_time) * s.rate)) % len(s)
-        return s.accel[i], s.gyro[i], s.quat[i]
+        g = ACCEL_RANGE_G[self.settings.accel_range] * GRAVITY
+        w = np.radians(GYRO_RANGE_DPS[self.settings.gyro_range])
+        return np.clip(s.accel[i], -g, g), np.clip(s.gyro[i], -w, w), s.quat[i]
 
     def _values(self, command_id: int, now: float) -> tuple:
         """The result of a data command, in the output axes."""
@@ -212,28 +248,11 @@ class EmulatedSensor:
         elif command_id == 0x61:
             x, y, z, w = params
             st.tare = (w, x, y, z)
-        elif command_id == 0x74:
-            st.axis_directions = params[0]
-        elif command_id == 0x79:
-            if params[0] > 2:
+        elif command_id in _RANGED:
+            name, largest = _RANGED[command_id]
+            if params[0] > largest:
                 return False
-            st.accel_range = params[0]
-        elif command_id == 0x7B:
-            if params[0] > 5:
-                return False
-            st.filter_mode = params[0]
-        elif command_id == 0x7D:
-            if params[0] > 2:
-                return False
-            st.gyro_range = params[0]
-        elif command_id == 0x7E:
-            if params[0] > 7:
-                return False
-            st.compass_range = params[0]
-        elif command_id == 0x10:
-            if params[0] > 5:
-                return False
-            st.euler_order = params[0]
+            setattr(st, name, params[0])
         elif command_id == 0xC4:
             st.led_mode = params[0]
         elif command_id == 0xEE:
@@ -245,9 +264,7 @@ class EmulatedSensor:
         elif command_id == 0xE1:
             self.committed = dataclasses.replace(self.settings, stream_at_boot=False)
         elif command_id == 0xE2:
-            self.resets += 1
-            self.streaming = False
-            self.settings = dataclasses.replace(self.committed)
+            self.resets += 1  # the shell makes the port vanish, then power_cycle()s
         elif command_id == 0x78:
             pass  # reset filter: nothing to reset in a replay
         else:

@@ -23,9 +23,11 @@ Every wait has a deadline; nothing sleeps in the hope that bytes will have arriv
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 import struct
+import termios
 import threading
 import time
 from collections import deque
@@ -91,10 +93,14 @@ class SensorInfo:
 
 @dataclass
 class SensorCounters:
-    """What the driver saw. ``corrupt`` counts corruption events (framing lost, or a
-    timestamp rejected); ``corrupt_bytes`` the bytes discarded while resynchronising;
-    ``gaps`` the samples missing by timestamp (lost to corruption, drops or a
-    reconnect); ``dropped`` the samples discarded because nobody consumed them."""
+    """What the driver saw (a snapshot; see :attr:`ThreeSpaceSensor.counters`).
+
+    ``corrupt`` counts corruption events: framing lost and found again (``resyncs``)
+    plus timestamps rejected as corrupt (``timestamp_rejects``); ``corrupt_bytes`` the
+    bytes discarded while resynchronising; ``gaps`` the samples missing by timestamp
+    (lost to corruption, drops or a reconnect); ``duplicates`` samples that repeated
+    the previous timestamp; ``dropped`` samples discarded because nobody read them.
+    """
 
     packets: int = 0
     samples: int = 0
@@ -106,6 +112,7 @@ class SensorCounters:
     stalls: int = 0
     timestamp_rejects: int = 0
     timestamp_wraps: int = 0
+    duplicates: int = 0
     dropped: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -123,10 +130,14 @@ class ThreeSpaceSensor:
         Native streaming rate, Hz (the stream interval is ``1e6 / rate`` us).
     axis_directions : int
         Axis-directions byte sent to the sensor (default: gaitcast's frame).
+    accel_range : int
+        Accelerometer range setting: 0 = 2 g, 1 = 4 g, 2 = 8 g (default: a running
+        shin peaks near 4 g, the factory 2 g would clip it).
     read_timeout : float
         Seconds a blocking read waits.
     stall_timeout : float
-        Seconds without a stream packet before the session is restarted.
+        Seconds without a stream packet before the session is restarted (at least
+        three sample intervals).
     backoff : tuple of float
         First and largest wait between reconnect attempts, seconds.
     buffer : int
@@ -139,6 +150,7 @@ class ThreeSpaceSensor:
         *,
         rate: float = 200.0,
         axis_directions: int = AXIS_GAITCAST,
+        accel_range: int = 2,
         read_timeout: float = 0.02,
         stall_timeout: float = 1.0,
         backoff: tuple[float, float] = (0.2, 5.0),
@@ -149,13 +161,16 @@ class ThreeSpaceSensor:
         self.url = url
         self.rate = rate
         self.axis_directions = axis_directions
+        self.accel_range = accel_range
         self.read_timeout = read_timeout
-        self.stall_timeout = stall_timeout
+        self.stall_timeout = max(stall_timeout, 3.0 / rate)
         self.backoff = backoff
-        self.counters = SensorCounters()
         self.state = SensorState.STOPPED
         self.info: SensorInfo | None = None
         self.last_error: str | None = None
+        self._own = SensorCounters()  # what the driver counts itself
+        self._parser: ts.ResponseParser | None = None  # this session's
+        self._closed = (0, 0)  # corrupt bytes and resyncs of earlier sessions' parsers
         self._timeline = SensorTimeline(1.0 / rate)
         self._clock = HostClockMap()
         self._samples: deque[ImuSample] = deque()
@@ -164,8 +179,26 @@ class ThreeSpaceSensor:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_sample_ns: int | None = None
+        self._streamed = False
 
     # ------------------------------------------------------------ public
+
+    @property
+    def counters(self) -> SensorCounters:
+        """A snapshot of every counter (read from any thread)."""
+        c = dataclasses.replace(self._own)
+        parser = self._parser
+        c.corrupt_bytes = self._closed[0] + (parser.corrupt_bytes if parser else 0)
+        c.resyncs = self._closed[1] + (parser.resyncs if parser else 0)
+        tl = self._timeline
+        c.timestamp_rejects, c.timestamp_wraps, c.duplicates, c.gaps = tl.rejected, tl.wraps, tl.duplicates, tl.gaps
+        c.corrupt = c.resyncs + c.timestamp_rejects
+        return c
+
+    @property
+    def drift_ppm(self) -> float:
+        """The sensor clock's drift against the host, parts per million."""
+        return self._clock.drift_ppm
 
     def start(self) -> None:
         """Start the reader thread (it connects, streams and reconnects by itself)."""
@@ -176,13 +209,16 @@ class ThreeSpaceSensor:
         self._thread = threading.Thread(target=self._run, name=f"3space-{self.url}", daemon=True)
         self._thread.start()
 
-    def stop(self, timeout: float = 2.0) -> None:
-        """Stop streaming and the thread; returns within about ``timeout`` seconds."""
+    def stop(self, timeout: float = 3.0) -> bool:
+        """Stop streaming and the thread; True once the thread has ended (within
+        ``timeout`` seconds: every wait inside it is short and checks for stop)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
+            if self._thread.is_alive():
+                return False
             self._thread = None
-        self.state = SensorState.STOPPED
+        return True
 
     def __enter__(self) -> ThreeSpaceSensor:
         self.start()
@@ -210,27 +246,28 @@ class ThreeSpaceSensor:
         while self.state != state:
             if time.monotonic() >= deadline:
                 return False
-            self._stop.wait(0.01)
+            time.sleep(0.01)
         return True
-
-    @property
-    def timeline(self) -> SensorTimeline:
-        return self._timeline
 
     # ------------------------------------------------------------ thread
 
     def _run(self) -> None:
         delay = self.backoff[0]
         while not self._stop.is_set():
+            self._streamed = False
             try:
-                streamed = self._session()
-            except (serial.SerialException, OSError, DeviceError) as e:
-                streamed = False
+                self._session()
+            except (DeviceError, serial.SerialException, OSError, termios.error, ValueError) as e:
+                # The port vanished (a vanished tty fails with termios.error, which is
+                # not an OSError), a bad URL, or a device that does not answer.
                 self.last_error = str(e)
                 log.warning("%s: %s", self.url, e)
+            except Exception as e:  # noqa: BLE001 - the reader must outlive any failure
+                self.last_error = f"{type(e).__name__}: {e}"
+                log.exception("%s: unexpected error in the reader; reconnecting", self.url)
             if self._stop.is_set():
                 break
-            if streamed:
+            if self._streamed:
                 delay = self.backoff[0]
             self.state = SensorState.RECONNECTING
             log.info("%s: reconnecting in %.1f s", self.url, delay)
@@ -238,36 +275,38 @@ class ThreeSpaceSensor:
             delay = min(delay * 2, self.backoff[1])
         self.state = SensorState.STOPPED
 
-    def _session(self) -> bool:
-        """One connection: set up, stream until trouble. True if it streamed."""
+    def _session(self) -> None:
+        """One connection: set up, then stream until trouble (an exception) or stop."""
         self.state = SensorState.CONNECTING
         port = serial.serial_for_url(self.url, baudrate=115200, timeout=self.read_timeout, write_timeout=1.0)
-        streamed = False
         try:
             self._stop_and_drain(port)
             self.info = self._identify(port)
             parser, early = self._configure(port)
             if self._last_sample_ns is not None:
-                gaps = self._timeline.gaps
                 self._timeline.restart((time.monotonic_ns() - self._last_sample_ns) / 1e9)
-                self.counters.gaps += self._timeline.gaps - gaps
+                self._own.reconnects += 1
             self._clock.reset()
-            if self._last_sample_ns is not None or self.counters.packets:
-                self.counters.reconnects += 1
             self.state = SensorState.STREAMING
+            self._streamed = True
             log.info("%s: streaming %g Hz from %s serial %s", self.url, self.rate, self.info.hardware, self.info.serial)
-            streamed = True
             self._stream(port, parser, early)
         finally:
+            if self._parser is not None:
+                self._closed = (self._closed[0] + self._parser.corrupt_bytes, self._closed[1] + self._parser.resyncs)
+                self._parser = None
             if self._stop.is_set():
                 try:
                     port.write(ts.build_command("stop_streaming", header=False))
-                except (serial.SerialException, OSError):
-                    pass  # best effort: the port may already be gone
+                except Exception:  # noqa: BLE001 - best effort: the port may be gone
+                    pass
             port.close()
-        return streamed
 
     # ------------------------------------------------------------ set-up
+
+    def _check_stop(self) -> None:
+        if self._stop.is_set():
+            raise DeviceError("stopped while connecting")
 
     def _stop_and_drain(self, port: serial.SerialBase, quiet: float = 0.1, deadline: float = 3.0) -> None:
         """Stop any session and read until the port has been quiet for ``quiet`` s."""
@@ -276,11 +315,10 @@ class ThreeSpaceSensor:
         last_data = time.monotonic()
         sends = 1
         while time.monotonic() - last_data < quiet:
-            if self._stop.is_set():
-                raise DeviceError("stopped while connecting")
+            self._check_stop()
             if time.monotonic() > end:
                 if sends >= 3:
-                    raise DeviceError(f"still sending after {sends} stop commands in {deadline:.0f} s")
+                    raise DeviceError(f"still sending after {sends} stop commands in {deadline:.0f} s each")
                 port.write(ts.build_command("stop_streaming", header=False))
                 sends += 1
                 end = time.monotonic() + deadline
@@ -297,6 +335,7 @@ class ThreeSpaceSensor:
         data = bytearray()
         end = time.monotonic() + timeout
         while len(data) < size and time.monotonic() < end:
+            self._check_stop()
             data += port.read(size - len(data))
         if len(data) < size:
             raise DeviceError(f"no answer to {name} ({len(data)} of {size} bytes in {timeout} s): is this a 3-Space 2.x sensor?")
@@ -304,7 +343,7 @@ class ThreeSpaceSensor:
 
     def _checked(self, port: serial.SerialBase, name: str, valid, tries: int = 4) -> bytes:
         """A bare reply that passes ``valid`` twice in a row (F7 replies have no checksum)."""
-        previous = None
+        previous = reply = None
         for _ in range(tries * 2):
             reply = self._bare(port, name)
             if valid(reply):
@@ -341,32 +380,38 @@ class ThreeSpaceSensor:
         )
 
     def _transact(self, port: serial.SerialBase, parser: ts.ResponseParser, name: str, *params, tries: int = 4) -> list[ts.Response]:
-        """Send an F9 command until its framed reply arrives; returns stream packets
-        that came along."""
+        """Send an F9 command until its framed reply arrives; returns the stream
+        packets that came with it (none are thrown away)."""
         cmd = ts.command(name)
-        extra: list[ts.Response] = []
+        stream: list[ts.Response] = []
         for _ in range(tries):
             parser.expect(cmd.id)
             port.write(ts.build_command(cmd.id, *params))
             end = time.monotonic() + 0.5
-            while time.monotonic() < end:
+            answered = False
+            while time.monotonic() < end and not answered:
+                self._check_stop()
                 for r in parser.feed(port.read(max(1, port.in_waiting))):
-                    if r.echo == cmd.id:
+                    if r.is_stream:
+                        stream.append(r)
+                    elif r.echo == cmd.id:
                         if not r.success:
                             raise DeviceError(f"the sensor refused {name}{params}")
-                        return extra
-                    if r.is_stream:
-                        extra.append(r)
-                if name == "start_streaming" and extra:
-                    return extra  # the ack was lost, but the stream is flowing
+                        answered = True
+                if name == "start_streaming" and stream:
+                    answered = True  # the ack was lost, but the stream is flowing
+            if answered:
+                return stream
         raise DeviceError(f"no reply to {name} after {tries} tries")
 
     def _configure(self, port: serial.SerialBase) -> tuple[ts.ResponseParser, list[ts.Response]]:
-        """Slots, timing, axes, start; returns the parser and any early stream packets."""
+        """Slots, timing, axes, range, start; returns the parser and any early stream packets."""
         parser = ts.ResponseParser(ts.DRIVER_HEADER)
+        self._parser = parser
         self._transact(port, parser, "set_stream_slots", *ts.slots_bytes(SLOTS))
         self._transact(port, parser, "set_stream_timing", int(round(1e6 / self.rate)), 0xFFFFFFFF, 0)
         self._transact(port, parser, "set_axis_directions", self.axis_directions)
+        self._transact(port, parser, "set_accelerometer_range", self.accel_range)
         parser.stream_size = STREAM_SIZE
         return parser, self._transact(port, parser, "start_streaming")
 
@@ -379,30 +424,20 @@ class ThreeSpaceSensor:
         while not self._stop.is_set():
             data = port.read(max(1, port.in_waiting))
             now_ns = time.monotonic_ns()
-            discarded, resyncs = parser.corrupt_bytes, parser.resyncs
             got = False
             for r in parser.feed(data):
                 if r.is_stream:
                     got = True
                     self._on_packet(r, now_ns)
-            self.counters.corrupt_bytes += parser.corrupt_bytes - discarded
-            self.counters.resyncs += parser.resyncs - resyncs
-            self.counters.corrupt += parser.resyncs - resyncs
             if got:
                 last_packet = time.monotonic()
             elif time.monotonic() - last_packet > self.stall_timeout:
-                self.counters.stalls += 1
+                self._own.stalls += 1
                 raise DeviceError(f"no stream packet for {self.stall_timeout:.1f} s (sensor stopped or overflowed)")
 
     def _on_packet(self, r: ts.Response, receive_ns: int) -> None:
-        self.counters.packets += 1
-        tl = self._timeline
-        rejects, wraps, gaps = tl.rejected, tl.wraps, tl.gaps
-        t = tl.accept(r.timestamp or 0)
-        self.counters.timestamp_rejects += tl.rejected - rejects
-        self.counters.corrupt += tl.rejected - rejects
-        self.counters.timestamp_wraps += tl.wraps - wraps
-        self.counters.gaps += tl.gaps - gaps
+        self._own.packets += 1
+        t = self._timeline.accept(r.timestamp or 0)
         if t is None:
             return
         x, y, z, w, gx, gy, gz, ax, ay, az = struct.unpack(STREAM_FORMAT, r.data)
@@ -418,7 +453,7 @@ class ThreeSpaceSensor:
         with self._ready:
             if len(self._samples) >= self._buffer:
                 self._samples.popleft()
-                self.counters.dropped += 1
+                self._own.dropped += 1
             self._samples.append(sample)
-            self.counters.samples += 1
+            self._own.samples += 1
             self._ready.notify()

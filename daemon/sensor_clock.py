@@ -45,6 +45,8 @@ class SensorTimeline:
         Times the timeline re-anchored on a new time base.
     wraps : int
         Times the u32 counter wrapped.
+    duplicates : int
+        Timestamps equal to the previous one (dropped, not counted as corrupt).
     gaps : int
         Samples missing by the nominal interval: never received, or received but
         dropped because their time fell behind a corrupt timestamp already emitted.
@@ -55,17 +57,24 @@ class SensorTimeline:
         self.interval_us = max(1, int(round(interval * 1e6)))
         self.max_step_us = int(max_step * 1e6)
         self.confirm = confirm
-        self.rejected = self.reanchors = self.wraps = self.gaps = 0
+        self.rejected = self.duplicates = self.reanchors = self.wraps = self.gaps = 0
         self._last_raw: int | None = None  # the last accepted raw timestamp
         self._time_us = 0  # its unwrapped time
-        self._previous: tuple[int, int, int] | None = None  # (raw, time, gaps it added) before it
+        self._previous: tuple[int, int, int, bool] | None = None  # (raw, time, gaps, wrapped) before it
         self._out_us: int | None = None  # the last time handed out: output never goes back
+        self._resume_gap_us: int | None = None  # set by restart(): the next sample starts a new base
         self._candidates: list[int] = []
 
     def _step(self, raw: int, reference: int) -> int:
         """Signed microseconds from ``reference`` to ``raw`` on the u32 circle."""
         d = (raw - reference) % U32
         return d - U32 if d >= U32 // 2 else d
+
+    def _missing(self, step_us: int) -> int:
+        """Samples missing in a step. A quarter interval of slack: sensors stamp the
+        latest filter-loop time, so steps jitter (5 ms streaming off a 250 Hz filter
+        gives 4 and 8 ms steps, none missing)."""
+        return max(0, int(step_us / self.interval_us + 0.25) - 1)
 
     def _emit(self) -> float | None:
         if self._out_us is not None and self._time_us <= self._out_us:
@@ -80,19 +89,27 @@ class SensorTimeline:
             self._last_raw, self._previous = raw, None
             if self._out_us is None:
                 self._time_us = raw
+            elif self._resume_gap_us is not None:
+                self.gaps += self._missing(self._resume_gap_us)
+                self._time_us = self._out_us + self._resume_gap_us
+                self._resume_gap_us = None
             return self._emit()
         step = self._step(raw, self._last_raw)
+        if step == 0:
+            self.duplicates += 1  # the same filter sample streamed twice: not corrupt
+            return None
         if 0 < step <= self.max_step_us:
             self._advance(raw, step)
             return self._emit()
-        if self._previous is not None and step <= 0:
-            prev_raw, prev_time, prev_gaps = self._previous
+        if self._previous is not None and step < 0:
+            prev_raw, prev_time, prev_gaps, prev_wrapped = self._previous
             back = self._step(raw, prev_raw)
             if 0 < back <= self.max_step_us:
                 # The last accepted timestamp jumped ahead and this one contradicts it:
                 # it was corrupt. Undo it and continue from the one before.
                 self.rejected += 1
                 self.gaps -= prev_gaps
+                self.wraps -= int(prev_wrapped)
                 self._last_raw, self._time_us, self._previous = prev_raw, prev_time, None
                 if self._advance(raw, back):
                     self.gaps -= 1  # the corrupt sample filled one of the skipped slots
@@ -115,11 +132,11 @@ class SensorTimeline:
 
     def _advance(self, raw: int, step: int) -> int:
         """Move to ``raw``; returns the samples counted missing in between."""
-        if raw < self._last_raw:
-            self.wraps += 1
-        missing = max(0, int(round(step / self.interval_us)) - 1)
+        wrapped = raw < self._last_raw
+        self.wraps += int(wrapped)
+        missing = self._missing(step)
         self.gaps += missing
-        self._previous = (self._last_raw, self._time_us, missing)
+        self._previous = (self._last_raw, self._time_us, missing, wrapped)
         self._last_raw = raw
         self._time_us += step
         self._candidates.clear()
@@ -127,10 +144,11 @@ class SensorTimeline:
 
     def restart(self, gap_s: float) -> None:
         """After a reconnect: the next timestamp starts a new base, ``gap_s`` (host
-        seconds without data) after the last accepted sample."""
-        if self._last_raw is not None:
-            self.gaps += max(0, int(round(gap_s / self.interval)) - 1)
-            self._time_us += max(1, int(round(gap_s * 1e6)))
+        seconds since the last sample) after the last sample handed out. Calling it
+        again before a sample arrives replaces the gap (it is measured from that last
+        sample each time)."""
+        if self._out_us is not None:
+            self._resume_gap_us = max(self.interval_us, int(round(gap_s * 1e6)))
             self._last_raw = None
         self._candidates.clear()
 

@@ -408,9 +408,18 @@ def parse_ascii_command(line: bytes | str) -> AsciiCommand:
     params = []
     for kind, field in zip(kinds, fields[1:]):
         try:
-            params.append(float(field) if kind == "f" else int(field))
+            value = float(field)
         except ValueError:
             raise ProtocolError(f"{cmd.name}: parameter {field!r} is not a number") from None
+        if kind != "f":
+            if not value.is_integer():
+                raise ProtocolError(f"{cmd.name}: parameter {field!r} must be a whole number")
+            value = int(value)
+        params.append(value)
+    try:
+        struct.pack(">" + cmd.params, *params)
+    except struct.error:
+        raise ProtocolError(f"{cmd.name}: parameters {tuple(params)} out of range") from None
     return AsciiCommand(cmd, tuple(params), text[0] == ";")
 
 

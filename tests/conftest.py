@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import subprocess
 import sys
 import time
@@ -61,7 +62,10 @@ class Emulator:
         )
         deadline = time.monotonic() + timeout
         self.url = ""
-        while not self.url and time.monotonic() < deadline and self.process.poll() is None:
+        while not self.url and self.process.poll() is None:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([self.process.stdout], [], [], left)[0]:
+                break
             self.url = self.process.stdout.readline().strip()
         if not self.url:
             self.stop()

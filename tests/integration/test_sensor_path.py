@@ -38,8 +38,8 @@ class Run:
         return int(round((self.times[-1] - self.times[0]) * RATE)) + 1
 
 
-def run_driver(url: str, seconds: float, connect_timeout: float = 15.0) -> Run:
-    sensor = ThreeSpaceSensor(url, rate=RATE)
+def run_driver(url: str, seconds: float, connect_timeout: float = 15.0, backoff=(0.2, 5.0)) -> Run:
+    sensor = ThreeSpaceSensor(url, rate=RATE, backoff=backoff)
     sensor.start()
     try:
         assert sensor.wait_for_state(SensorState.STREAMING, connect_timeout), f"not streaming: {sensor.last_error}"
@@ -53,8 +53,8 @@ def run_driver(url: str, seconds: float, connect_timeout: float = 15.0) -> Run:
                 frames += len(decimator.push(np.array([s.sensor_time]), s.accel[None]))
         counters = sensor.counters.as_dict()
     finally:
-        sensor.stop()
-    assert sensor.state == SensorState.STOPPED
+        stopped = sensor.stop()
+    assert stopped, "the reader thread did not end"
     return Run(np.array(times), np.array(accel), frames, counters, sensor)
 
 
@@ -78,6 +78,17 @@ def test_clean_stream_for_10_s(clean_url):
     assert info is not None and info.hardware.startswith("TSS-") and len(info.serial) == 8
 
 
+def test_realistic_timestamps_filter_ticks_and_drift(emulator):
+    # Stamped at the latest 250 Hz filter tick (4 or 8 ms steps at 5 ms streaming),
+    # and a clock 80 ppm fast: no false gaps, nothing called corrupt.
+    emu = emulator("--rate", str(RATE), "--filter-rate", "250", "--drift-ppm", "80")
+    run = run_driver(emu.url, 6.0)
+    c = run.counters
+    assert len(run.times) >= 0.999 * run.expected, c
+    assert c["corrupt"] == 0 and c["gaps"] == 0 and c["duplicates"] == 0, c
+    assert np.all(np.diff(run.times) > 0)
+
+
 def test_faults_corruption_drops_garbage_already_streaming_and_wrap(emulator):
     emu = emulator(
         "--rate", str(RATE), "--corrupt-rate", "0.005", "--drop-rate", "0.001",
@@ -89,9 +100,10 @@ def test_faults_corruption_drops_garbage_already_streaming_and_wrap(emulator):
     assert np.all(np.diff(run.times) > 0), "sensor times must stay monotonic"
     assert c["timestamp_wraps"] == 1, "the u32 clock wrapped 3 s in and was unwrapped"
     assert stats["bytes_corrupted"] > 100 and stats["bytes_dropped"] > 10
-    # Most faults are caught (a few share a packet, or hit a timestamp's low byte,
-    # which no check can see and which does no harm).
-    assert c["corrupt"] >= 0.4 * (stats["bytes_corrupted"] + stats["bytes_dropped"]), (c, stats)
+    assert stats["garbage_bytes"] > 0 and stats["packets_before_first_command"] > 0, "the faults happened"
+    # Nearly every fault is caught: the rest share a packet with another, or hit a
+    # timestamp's low byte, which no check can see and which does no harm.
+    assert c["corrupt"] >= 0.5 * (stats["bytes_corrupted"] + stats["bytes_dropped"]), (c, stats)
     # Every missing sample is accounted for: received + counted gaps = produced.
     assert abs(len(run.times) + c["gaps"] - run.expected) <= max(2, 0.0025 * run.expected), c
     # Resynchronised within two packets: losses per corruption event.
@@ -101,14 +113,14 @@ def test_faults_corruption_drops_garbage_already_streaming_and_wrap(emulator):
 
 def test_port_vanishes_for_3_s_and_comes_back(emulator):
     emu = emulator("--rate", str(RATE), "--vanish-after", "4", "--vanish-for", "3")
-    run = run_driver(emu.url, 10.0)
+    run = run_driver(emu.url, 10.0, backoff=(0.1, 0.5))
     stats = emu.stop()
     c = run.counters
     assert stats["vanished"] == 1
     assert c["reconnects"] == 1, c
     assert np.all(np.diff(run.times) > 0)
     jump = np.diff(run.times).max()
-    assert 2.9 < jump < 6.0, "the gap in sensor time is the outage"
+    assert 2.9 < jump < 3.0 + 0.5 + 2.0, "the gap in sensor time is the outage (+ backoff + connecting)"
     assert abs(c["gaps"] - jump * RATE) < 0.5 * RATE, c
     assert run.times[-1] - run.times[np.argmax(np.diff(run.times)) + 1] > 1.0, "streams again after the return"
 
@@ -139,8 +151,7 @@ def test_a_silent_device_is_reported_not_frozen(tmp_path):
             time.sleep(0.05)
         assert sensor.state in (SensorState.CONNECTING, SensorState.RECONNECTING)
         assert "no answer to get_firmware_version" in (sensor.last_error or "")
-        sensor.stop()
-        assert sensor.state == SensorState.STOPPED
+        assert sensor.stop(), "stop() returns once the reader has ended"
     finally:
         os.close(master)
         os.close(slave)

@@ -115,7 +115,26 @@ def test_committed_settings_survive_a_reset_volatile_ones_do_not(sensor):
     bare(sensor, "commit_settings")
     bare(sensor, "set_stream_timing", 9999, 0xFFFFFFFF, 0)
     bare(sensor, "software_reset")
-    assert sensor.settings.timing == (2500, 0xFFFFFFFF, 0) and sensor.resets == 1
+    assert sensor.resets == 1
+    sensor.power_cycle(200.0)  # what the shell does after the port has vanished
+    assert sensor.settings.timing == (2500, 0xFFFFFFFF, 0)
+    assert sensor.timestamp(200.5) == 500000 and not sensor.streaming
+
+
+def test_clock_drift_filter_quantisation_and_range_clipping():
+    s = EmulatedSensor(source(), boot_time=0.0, filter_rate=250.0, drift_ppm=100.0)
+    assert s.timestamp(100.0) == 100_008_000  # 100 ppm fast: 100.010 s, on its 4 ms tick
+    assert s.timestamp(0.0051) == 4000
+    loud = source()
+    loud.accel[:] = 5 * GRAVITY
+    s = EmulatedSensor(loud, boot_time=0.0)
+    bare(s, "set_axis_directions", 0x20, now=0.0)
+    ax, ay, az = struct.unpack(">3f", bare(s, "get_corrected_accelerometer", now=0.0))
+    assert max(ax, ay, az) == pytest.approx(2.0)  # the factory range is 2 g
+    bare(s, "set_accelerometer_range", 2, now=0.0)
+    ax, ay, az = struct.unpack(">3f", bare(s, "get_corrected_accelerometer", now=0.0))
+    assert max(ax, ay, az) == pytest.approx(5.0, rel=1e-6)
+    assert bare(s, "set_accelerometer_range", 3, now=0.0) == b"" and s.settings.accel_range == 2
 
 
 def test_timestamp_set_and_wrap(sensor):
@@ -138,6 +157,9 @@ def test_ascii_commands_reply_in_text(sensor):
     line = sensor.receive(b";237\n", 100.5)
     assert line == b"0,500000,237,12," + str(0xCAFE0001).encode() + b"\r\n"  # length counts CR LF
     assert sensor.receive(b":97\n", 100.0) == b""  # wrong parameter count: ignored
+    assert sensor.receive(b":116,300\n", 100.0) == b""  # out of a byte's range: ignored
+    sensor.receive(b":82,5000.0,4294967295,0\n", 100.0)  # integral float text converts
+    assert sensor.settings.timing == (5000, 4294967295, 0)
 
 
 def test_tare_and_streaming_batch(sensor):

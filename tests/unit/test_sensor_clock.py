@@ -72,3 +72,35 @@ def test_an_accepted_forward_jump_that_the_next_timestamps_contradict_is_undone(
     assert out[6:] == [pytest.approx(0.055), pytest.approx(0.06)]
     received = len(emitted)
     assert received + tl.gaps == 13  # 0 .. 60000 in 5 ms steps
+
+
+def test_restart_twice_before_a_sample_counts_the_whole_outage():
+    tl = SensorTimeline(0.005)
+    tl.accept(0)
+    tl.restart(1.0)  # a session that configured but got no packet
+    tl.restart(3.0)
+    assert tl.accept(777) == pytest.approx(3.0) and tl.gaps == 599
+
+
+def test_undone_jump_across_the_wrap_counts_no_wrap():
+    tl = SensorTimeline(0.005)
+    for s in (U32 - 20000, U32 - 15000):
+        tl.accept(s)
+    tl.accept(30000)  # corrupt: jumps ahead across the wrap
+    tl.accept(U32 - 10000)  # contradicts it
+    assert tl.wraps == 0 and tl.rejected == 1
+    tl.accept((U32 - 5000 + 10000) % U32)
+    assert tl.wraps == 1
+
+
+def test_filter_loop_quantised_stamps_are_neither_gaps_nor_corrupt():
+    tl = SensorTimeline(0.005)
+    due = np.arange(2000) * 5000
+    stamps = (due // 4000) * 4000  # 5 ms streaming stamped by a 250 Hz filter loop
+    out = [tl.accept(int(s)) for s in stamps]
+    assert tl.gaps == 0 and tl.rejected == 0 and None not in out
+    slow = (due // 5556) * 5556  # a 180 Hz filter: some samples repeat a stamp
+    tl = SensorTimeline(0.005)
+    for s in slow:
+        tl.accept(int(s))
+    assert tl.rejected == 0 and tl.duplicates > 0
