@@ -23,10 +23,20 @@ _PARTS = {"left_heel": "left_foot", "left_toe": "left_toes", "right_heel": "righ
 
 @dataclass(frozen=True)
 class ContactThresholds:
-    """Contact thresholds, in leg lengths (hip to ankle) and leg lengths per second."""
+    """Contact thresholds, in leg lengths (hip to ankle) and leg lengths per second.
 
-    height: float = 0.06
-    speed: float = 1.0
+    The heel's height threshold is tighter than the toe's: the heel rises slowly at
+    the start of terminal stance, and at 30 Hz a loose threshold would hold it "down"
+    until the other foot strikes, hiding the phase in between. Chosen by looking at
+    the Bandai walks (docs/segmentation-*.png and ``gaitcast segment --json``).
+    """
+
+    heel_height: float = 0.012
+    toe_height: float = 0.03
+    heel_speed: float = 0.8
+    # The toe joint is the ball of the foot: it speeds up while the foot rolls over it
+    # at push-off, well before the toes leave the floor.
+    toe_speed: float = 1.5
 
 
 @dataclass
@@ -65,5 +75,8 @@ def foot_contacts(
         v = np.gradient(p, motion.frame_time, axis=0) if motion.num_frames > 1 else np.zeros_like(p)
         speed = np.linalg.norm(v, axis=1)
         heights[name], speeds[name] = h, speed
-        contacts[name] = (h < thresholds.height * leg) & (speed < thresholds.speed * leg)
+        heel = name.endswith("heel")
+        height_limit = thresholds.heel_height if heel else thresholds.toe_height
+        speed_limit = thresholds.heel_speed if heel else thresholds.toe_speed
+        contacts[name] = (h < height_limit * leg) & (speed < speed_limit * leg)
     return FootContacts(contacts, heights, speeds, motion.times)

@@ -70,3 +70,53 @@ def plot_imu(path: str | os.PathLike, stream: ImuStream, contacts: FootContacts,
     fig.tight_layout()
     fig.savefig(os.fspath(path), dpi=110)
     plt.close(fig)
+
+
+def plot_segmentation(path: str | os.PathLike, seg, title: str) -> None:
+    """Contacts, crossing events and phase segments of one take over time.
+
+    Parameters
+    ----------
+    path : str
+        PNG file to write.
+    seg : Segmentation
+        From :func:`gaitcast.models.segmentation.segment_motion`.
+    title : str
+    """
+    from gaitcast.models.segmentation import PHASES
+
+    plt = _pyplot()
+    t = seg.times
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1 / 30
+    rows = [("right heel", seg.contacts["right_heel"]), ("right toe", seg.contacts["right_toe"]),
+            ("left heel", seg.contacts["left_heel"]), ("left toe", seg.contacts["left_toe"]),
+            ("LCE (left ahead)", seg.lce), ("RCE (right ahead)", seg.rce)]
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(12, 5.2), sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
+    for i, (name, mask) in enumerate(rows):
+        color = "tab:purple" if name.startswith(("right", "RCE")) else "tab:orange"
+        ax.broken_barh(_spans(np.asarray(mask), t, dt), (i - 0.4, 0.8), color=color)
+    ax.set_yticks(range(len(rows)), [r[0] for r in rows])
+    ax.set_ylim(-0.6, len(rows) - 0.4)
+    ax.invert_yaxis()
+    ax.grid(axis="x", alpha=0.3)
+    cmap = plt.get_cmap("tab10")
+    seen: dict[str, int] = {}
+    for s in seg.segments:
+        bx.broken_barh([(t[s.start], (s.stop - s.start) * dt)], (0, 1), color=cmap(s.phase % 10), edgecolor="white", linewidth=0.5)
+        if (s.stop - s.start) * dt > 0.12:
+            bx.text(t[s.start] + (s.stop - s.start) * dt / 2, 0.5, str(s.phase), ha="center", va="center", fontsize=7, color="white")
+        seen.setdefault(s.behaviour, s.start)
+    for behaviour, start in seen.items():
+        bx.text(t[start], 1.08, behaviour, fontsize=8, va="bottom")
+    for c in seg.cycles:
+        if not c.complete:
+            bx.axvspan(t[min(c.start, len(t) - 1)], t[min(c.stop, len(t) - 1)], ymin=0, ymax=1, color="red", alpha=0.15, lw=0)
+    bx.set_yticks([])
+    bx.set_ylim(0, 1.4)
+    bx.set_xlabel("time (s)")
+    names = "; ".join(f"{i} {n}" for i, n in enumerate(PHASES["walk"]))
+    bx.set_title(f"phases (walk: {names}); red: a cycle with a phase missing", fontsize=8, loc="left")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(os.fspath(path), dpi=110)
+    plt.close(fig)

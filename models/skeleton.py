@@ -187,8 +187,10 @@ class Motion:
         """
         if abs(rate * self.frame_time - 1.0) < 1e-4:
             return self
-        n_out = int(np.floor(self.duration * rate + 1e-9)) + 1
-        t = np.arange(n_out) / rate / self.frame_time  # in input frames
+        # Header frame times are rounded (0.0333333): allow that much, or the take's
+        # last frame would be lost.
+        n_out = int(np.floor(self.duration * rate * (1 + 1e-5))) + 1
+        t = np.minimum(np.arange(n_out) / rate / self.frame_time, self.num_frames - 1)  # in input frames
         i0 = np.minimum(np.floor(t).astype(np.int64), self.num_frames - 1)
         i1 = np.minimum(i0 + 1, self.num_frames - 1)
         w = (t - i0)[:, None]

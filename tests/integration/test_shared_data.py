@@ -56,3 +56,18 @@ def test_bandai_round_trip_one_take_per_content(data_dir, tmp_path):
     for content in ("walk", "run", "walk-turn-left", "walk-turn-right", "raise-up-both-hands", "wave-both-hands"):
         path = folder / f"dataset-2_{content}_normal_001.bvh"
         assert_round_trip(read_bvh(path), tmp_path / path.name, units="cm")  # like the source
+
+
+def test_segmentation_yields_the_gait_phases_on_the_bandai_takes(data_dir):
+    """Issue 4's yardstick: the share of cycles that yield every phase in order."""
+    from gaitcast.models.segmentation import segment_motion
+
+    folder = data_dir / "bandai-namco-2" / "bvh"
+    for content, behaviour, target, step in (("walk", "walk", 0.95, 1), ("run", "run", 0.9, 2)):
+        cycles = complete = 0
+        for path in sorted(folder.glob(f"dataset-2_{content}_*.bvh"))[::step]:
+            d = segment_motion(read_bvh(path)).completeness().get(behaviour, {"cycles": 0, "complete": 0})
+            cycles, complete = cycles + d["cycles"], complete + d["complete"]
+        assert cycles > 200 and complete / cycles >= target, (content, complete, cycles)
+    standing = segment_motion(read_bvh(folder / "dataset-2_wave-both-hands_normal_001.bvh"))
+    assert {s.behaviour for s in standing.segments} == {"stand"}

@@ -1,0 +1,68 @@
+"""``gaitcast segment``: gait cycles and phases of BVH takes, and how many cycles
+yield every phase in order.
+
+    gaitcast segment --bvh take.bvh --plot take.png
+    gaitcast segment --bvh ../shared/data/bandai-namco-2/bvh/*_walk_*.bvh --json
+
+Per behaviour it reports cycles, ``complete`` (all phases found in order, at least
+one 30 Hz frame each) and ``strict`` (in order with no two events in one frame).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from gaitcast.errors import ConfigError
+from gaitcast.models.bvh import read_bvh
+from gaitcast.models.cmd_synth_imu import positive_float
+from gaitcast.models.samples import resolve_bvh
+from gaitcast.models.segmentation import segment_motion
+from gaitcast.models.progress import progress
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gaitcast segment", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--bvh", nargs="+", required=True, help="BVH takes (or sample:walk)")
+    p.add_argument("--frame-time", type=positive_float, help="seconds per BVH frame, overriding the header")
+    p.add_argument("--plot", help="draw contacts, crossings and phases of the (single) take to this PNG")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.plot and len(args.bvh) != 1:
+        raise ConfigError("--plot draws one take: give a single --bvh")
+    totals: dict[str, dict[str, int]] = {}
+    per_file = []
+    for path in progress(args.bvh, desc="segmenting", unit="take", enabled=not args.json and len(args.bvh) > 1):
+        motion = read_bvh(resolve_bvh(path), frame_time=args.frame_time)
+        seg = segment_motion(motion)
+        stats = seg.completeness()
+        for behaviour, d in stats.items():
+            t = totals.setdefault(behaviour, {"cycles": 0, "complete": 0, "strict": 0})
+            for k in t:
+                t[k] += d[k]
+        per_file.append({"file": motion.source, "segments": len(seg.segments), "by_behaviour": stats})
+        if args.plot:
+            from gaitcast.models.plots import plot_segmentation
+
+            plot_segmentation(args.plot, seg, f"gait segmentation, {os.path.basename(motion.source)}")
+    for t in totals.values():
+        t["complete_share"] = round(t["complete"] / t["cycles"], 4) if t["cycles"] else 0.0
+        t["strict_share"] = round(t["strict"] / t["cycles"], 4) if t["cycles"] else 0.0
+    if args.json:
+        json.dump({"takes": len(per_file), "by_behaviour": totals, "files": per_file}, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    if len(per_file) == 1:
+        print(f"{per_file[0]['file']}: {per_file[0]['segments']} segments")
+    print(f"{'behaviour':<12}{'cycles':>8}{'complete':>10}{'share':>8}{'strict':>8}{'share':>8}")
+    for behaviour, t in sorted(totals.items()):
+        print(f"{behaviour:<12}{t['cycles']:>8}{t['complete']:>10}{t['complete_share']:>8.1%}{t['strict']:>8}{t['strict_share']:>8.1%}")
+    if args.plot:
+        print(f"wrote {args.plot}")
+    return 0
