@@ -245,10 +245,13 @@ def run_emulator(
     wire = FaultyWire(faults, rng, stats)
     start = sensor.boot_time
     port.open()
-    if ready:
-        ready(port.url)
     if faults.garbage_at_connect:
         port.write(_garbage(rng, stats), stats)
+    # A session left running is already streaming before anyone can know the port.
+    port.write(wire.apply(sensor.stream(time.monotonic())), stats)
+    stats.packets_before_first_command = sensor.packets_sent
+    if ready:
+        ready(port.url)
     resets_seen = 0
     commanded = False
     vanish_at = start + faults.vanish_after if faults.vanish_after is not None else float("inf")
