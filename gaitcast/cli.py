@@ -19,6 +19,7 @@ from gaitcast.errors import GaitcastError
 # name -> (module, one-line help). Only commands that exist are listed.
 COMMANDS: dict[str, tuple[str, str]] = {
     "synth-imu": ("gaitcast.models.cmd_synth_imu", "synthesise the shin IMU of a BVH take (file, 30 Hz features, plot)"),
+    "train": ("gaitcast.models.cmd_train", "train a model file from BVH takes"),
     "segment": ("gaitcast.models.cmd_segment", "gait cycles and phases of BVH takes (stats, a plot)"),
     "imu": ("gaitcast.daemon.cmd_imu", "read a 3-Space sensor: live 30 Hz IMU features and driver counters"),
     "emulate": ("gaitcast.daemon.cmd_emulate", "emulate a 3-Space sensor on a pty or TCP port, with fault injection"),

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import mmap
 import os
 import struct
@@ -35,7 +36,7 @@ MAGIC = b"GAITCAST-MODEL\0\0"
 FORMAT_VERSION = 1
 ALIGN = 64
 _PREFIX = struct.Struct("<16sIIQ")
-ALLOWED_DTYPES = {"<f4", "<f8", "<i4", "<i8", "|u1", "|b1"}
+ALLOWED_DTYPES = {"<f2", "<f4", "<f8", "<i4", "<i8", "|u1", "|b1"}
 
 
 @dataclass
@@ -161,22 +162,25 @@ def load_model(path: str | os.PathLike, *, required: dict[str, tuple[str, int]] 
         raise fail(f"model format version {version}; this gaitcast reads version {FORMAT_VERSION} (rebuild it with gaitcast train)")
     if _PREFIX.size + head_len > size:
         raise fail(f"truncated: the header needs {head_len} bytes, the file has {size - _PREFIX.size}")
+    def no_constants(name: str):
+        raise ValueError(f"{name} is not allowed in a model header")
+
     try:
-        header = json.loads(bytes(data[_PREFIX.size : _PREFIX.size + head_len]).decode())
+        header = json.loads(bytes(data[_PREFIX.size : _PREFIX.size + head_len]).decode(), parse_constant=no_constants)
         meta, table, expected = header["meta"], header["arrays"], header["sha256"]
         if not isinstance(meta, dict) or not isinstance(table, dict) or not isinstance(expected, str):
             raise TypeError("wrong types")
-    except (UnicodeDecodeError, ValueError, KeyError, TypeError) as e:
+        digest = hashlib.sha256(_canonical({"meta": meta, "arrays": table}))
+    except (UnicodeDecodeError, ValueError, KeyError, TypeError, RecursionError, OverflowError) as e:
         raise fail(f"malformed header ({e.__class__.__name__}: {e})") from None
 
-    digest = hashlib.sha256(_canonical({"meta": meta, "arrays": table}))
     arrays: dict[str, np.ndarray] = {}
     for name, spec in sorted(table.items(), key=lambda kv: kv[1].get("offset", 0) if isinstance(kv[1], dict) else 0):
         try:
             dtype, shape, offset, nbytes = np.dtype(spec["dtype"]), tuple(int(s) for s in spec["shape"]), int(spec["offset"]), int(spec["nbytes"])
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, OverflowError) as e:
             raise fail(f"array {name!r}: malformed entry ({e})") from None
-        if dtype.str not in ALLOWED_DTYPES or any(s < 0 for s in shape) or nbytes != int(np.prod(shape, dtype=np.int64)) * dtype.itemsize:
+        if dtype.str not in ALLOWED_DTYPES or any(s < 0 for s in shape) or nbytes != math.prod(shape) * dtype.itemsize:
             raise fail(f"array {name!r}: inconsistent dtype/shape/size ({dtype}, {shape}, {nbytes} bytes)")
         if offset < _PREFIX.size + head_len or offset + nbytes > size:
             raise fail(f"truncated: array {name!r} needs bytes {offset}..{offset + nbytes}, the file has {size}")

@@ -5,7 +5,7 @@ reference segment is chosen and every segment is time-warped onto it, so that fr
 ``j`` of every registered segment is the same moment of the phase. The same warp is
 applied to the IMU features, so pose and sensor stay in correspondence. Poses are
 compared with the ground translation and the heading removed (Kovar & Gleicher):
-joint positions relative to the hips, turned so the body faces +Z. The segment's
+joint positions less the hips' horizontal position, turned so the body faces +Z. The segment's
 original length is kept: the speed of progression is information.
 
 The reference is the segment of median length (ties: the first); choosing the
@@ -82,7 +82,8 @@ def warp_onto(path: np.ndarray, values: np.ndarray, length: int) -> np.ndarray:
 
 
 def heading_free_positions(global_positions: np.ndarray, hips: int, heading: np.ndarray) -> np.ndarray:
-    """Joint positions relative to the hips, turned to face +Z.
+    """Joint positions with the ground translation (the hips' x and z) and the
+    heading removed: turned to face +Z. Heights stay, so a crouch still counts.
 
     Parameters
     ----------
@@ -96,7 +97,8 @@ def heading_free_positions(global_positions: np.ndarray, hips: int, heading: np.
     -------
     ndarray, shape (F, J, 3)
     """
-    relative = global_positions - global_positions[:, hips : hips + 1]
+    ground = global_positions[:, hips : hips + 1] * np.array([1.0, 0.0, 1.0])
+    relative = global_positions - ground
     unturn = quat.from_axis_angle(UP, -heading)
     return quat.rotate(unturn[:, None, :], relative)
 

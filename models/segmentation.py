@@ -32,9 +32,10 @@ run from one right heel strike to the next and are classified by what the feet d
 - **jumps and hops** (spans of a second or more that no cycle or standing covers,
   as in the CMU clips): split by
   contact state and hip-height extremes, as Eom et al. do: each support span
-  becomes ``down`` (hips descending to their lowest) and ``up``, each span with
-  no contact ``flight``; behaviour ``jump`` when a flight follows two-foot
-  support, ``hop`` when it follows one foot.
+  next to a flight becomes ``down`` (hips descending to their lowest) and ``up``,
+  each span with no contact ``flight``; behaviour ``jump`` when two feet take off
+  or land, ``hop`` when the same foot does both. A flight from one foot to the
+  other is a running stride no cycle covered (a start or a stop), not a hop.
 """
 
 from __future__ import annotations
@@ -186,27 +187,41 @@ def _sequence(events: list[np.ndarray], start: int, stop: int, step: int) -> tup
 
 
 def _jump_segments(c: dict[str, np.ndarray], height: np.ndarray, start: int, stop: int) -> list[Segment]:
-    """Contact-plus-speed segmentation of frames no cycle explains."""
+    """Contact-plus-speed segmentation of frames no cycle explains.
+
+    A flight is a jump when two feet take off or land, a hop when the same foot
+    takes off and lands; a flight from one foot to the other is a running stride
+    (a start or a stop no cycle covered), not a jump. The support around an
+    accepted flight splits at the hips' lowest point into ``down`` and ``up``.
+    """
     right = c["right_heel"] | c["right_toe"]
     left = c["left_heel"] | c["left_toe"]
-    state = np.where(right & left, 2, np.where(right | left, 1, 0))[start:stop]
+    # 0 flight, 1 left only, 2 right only, 3 both
+    state = (left.astype(int) + 2 * right.astype(int))[start:stop]
     if not (state == 0).any():
         return []  # no flight: not a jump or a hop
     edges = np.flatnonzero(np.diff(state)) + 1
     bounds = np.concatenate(([0], edges, [len(state)]))
     groups = [(int(a), int(b), int(state[a])) for a, b in zip(bounds[:-1], bounds[1:])]
+    behaviour_of_flight: dict[int, str] = {}
+    for i, (_, _, st) in enumerate(groups):
+        if st != 0 or i == 0 or i + 1 == len(groups):
+            continue  # a flight must have a take-off and a landing in the span
+        before, after = groups[i - 1][2], groups[i + 1][2]
+        if before == 3 or after == 3:
+            behaviour_of_flight[i] = "jump"
+        elif before == after:
+            behaviour_of_flight[i] = "hop"
     out: list[Segment] = []
     for i, (a, b, st) in enumerate(groups):
         if st == 0:
-            before = groups[i - 1][2] if i > 0 else 1
-            behaviour = "jump" if before == 2 else "hop"
-            out.append(Segment(behaviour, JUMP_PHASES.index("flight"), start + a, start + b))
+            if i in behaviour_of_flight:
+                out.append(Segment(behaviour_of_flight[i], JUMP_PHASES.index("flight"), start + a, start + b))
             continue
-        nxt = groups[i + 1][2] if i + 1 < len(groups) else 1
-        prv = groups[i - 1][2] if i > 0 else 1
-        behaviour = "jump" if st == 2 else "hop"
-        if nxt != 0 and prv != 0:
-            continue  # support that neither lands nor takes off: not part of a jump
+        near = [behaviour_of_flight[j] for j in (i - 1, i + 1) if j in behaviour_of_flight]
+        if not near:
+            continue  # support that neither lands from nor takes off into a jump or hop
+        behaviour = near[-1]
         low = a + int(np.argmin(height[start + a : start + b]))
         if low > a:
             out.append(Segment(behaviour, JUMP_PHASES.index("down"), start + a, start + low))
@@ -236,7 +251,8 @@ def segment_motion(motion: Motion, joint_map: JointMap | None = None, config: Se
     n30 = min(motion30.num_frames, len(RH[::per]))
 
     def frame(sample: int) -> int:
-        return min(n30, int(round(sample / per)))
+        # Half up, not to even: events one frame apart must land in different frames.
+        return min(n30, (int(sample) + per // 2) // per)
 
     segments: list[Segment] = []
     cycles: list[Cycle] = []
@@ -259,11 +275,11 @@ def segment_motion(motion: Motion, joint_map: JointMap | None = None, config: Se
         else:
             continue  # neither pattern (a hop, a stumble): left to the jump segmentation
         cycles.append(Cycle(behaviour, frame(s), frame(e), starts is not None, strict))
+        covered[frame(s) : frame(e)] = True  # a walk or run cycle, complete or not: never a jump
         if starts is None:
             continue
         bounds = [frame(x) for x in starts] + [frame(e)]
         segments += [Segment(behaviour, p, a, b) for p, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]
-        covered[frame(s) : frame(e)] = True
 
     # The rest at 30 Hz (every fourth event sample): standing, then jumps and hops.
     n = n30

@@ -46,7 +46,7 @@ def serial_url(request) -> str:
     """The real sensor's URL (hardware tests only)."""
     url = request.config.getoption("--serial-url")
     if not url:
-        pytest.skip(HARDWARE_REASON)
+        pytest.skip(reason=HARDWARE_REASON)
     return url
 
 
@@ -111,7 +111,7 @@ def data_dir() -> Path:
     """The motion-capture folder; skips the test with the reason when it is absent."""
     path = _data_dir()
     if not (path / "bandai-namco-2" / "bvh").is_dir():
-        pytest.skip(f"motion-capture data not found at {path} (set GAITCAST_DATA)")
+        pytest.skip(reason=f"motion-capture data not found at {path} (set GAITCAST_DATA)")
     return path
 
 

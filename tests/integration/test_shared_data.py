@@ -71,3 +71,27 @@ def test_segmentation_yields_the_gait_phases_on_the_bandai_takes(data_dir):
         assert cycles > 200 and complete / cycles >= target, (content, complete, cycles)
     standing = segment_motion(read_bvh(folder / "dataset-2_wave-both-hands_normal_001.bvh"))
     assert {s.behaviour for s in standing.segments} == {"stand"}
+    # Straight walks and runs have no jumps or hops: incomplete gait cycles and the
+    # strides of a start or a stop must not turn into them. (Some "active" turns do
+    # pivot on one foot, and are found as hops.)
+    takes = [p for content in ("walk", "run") for p in sorted(folder.glob(f"dataset-2_{content}_*.bvh"))[::6]]
+    with_hops = [p.name for p in takes if {s.behaviour for s in segment_motion(read_bvh(p)).segments} & {"jump", "hop"}]
+    assert len(with_hops) <= 0.02 * len(takes), with_hops  # one energetic walk really skips once
+
+
+def test_train_on_a_slice_of_the_bandai_set(data_dir, tmp_path):
+    """Every tenth take (all behaviours): trains, validates, saves, loads."""
+    from gaitcast.models.hmm import HierarchicalModel
+    from gaitcast.models.training import TrainConfig, train
+
+    paths = [str(p) for p in sorted((data_dir / "bandai-namco-2" / "bvh").glob("*.bvh"))[::10]]
+    model, summary = train(paths, TrainConfig(holdout=0.2, validation_frames=300), show_progress=False)
+    assert summary["validation_takes"] == round(0.2 * len(paths))
+    assert {b for b, _ in model.meta["phases"]} >= {"walk", "turn-left", "turn-right", "run", "stand"}
+    assert len(summary["validation"]["grid"]) >= 9 and summary["validation"]["chosen"] is not None
+    assert summary["validation"]["k"]["chosen"]["k"] == model.meta["k_segments"]
+    out = tmp_path / "slice.gcm"
+    digest = model.save(str(out))
+    back = HierarchicalModel.load(str(out))
+    assert back.sha256 == digest and back.num_states == summary["states"]
+    assert back.meta["provenance"]["validation_files"] and "CC BY-NC" in back.meta["licence"]

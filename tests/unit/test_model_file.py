@@ -89,3 +89,20 @@ def test_missing_file_and_not_a_model(tmp_path):
     junk = tmp_path / "junk.gcm"
     junk.write_bytes(b"x" * 100)
     _expect(junk, "not a gaitcast model file")
+
+
+def test_hostile_headers_are_model_errors_not_tracebacks(model):
+    path, _, _ = model
+    data = path.read_bytes()
+    head_len = int.from_bytes(data[24:32], "little")
+    header = data[32 : 32 + head_len]
+    for old, new in ((b'"licence":"CC BY-NC 4.0"', b'"licence":NaN'), (b'"shape":[50,9]', b'"shape":[9e99,9]'),
+                     (b'"shape":[50,9]', b'"shape":[4294967296,4294967296]')):
+        assert old in header, old
+        patched = header.replace(old, new).ljust(head_len)
+        path.write_bytes(data[:32] + patched[:head_len] + data[32 + head_len :])
+        with pytest.raises(ModelError):
+            load_model(path)
+    nested = (b"[" * 100_000 + b"]" * 100_000)[:head_len]
+    path.write_bytes(data[:32] + nested.ljust(head_len) + data[32 + head_len :])
+    _expect(path, "malformed header")

@@ -57,3 +57,20 @@ def test_heading_free_positions_remove_translation_and_heading():
     a = heading_free_positions(pos, 0, np.zeros(4))
     b = heading_free_positions(moved, 0, np.full(4, 0.8))
     np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+def test_training_aligns_quaternion_hemispheres_before_averaging():
+    from gaitcast.models.training import Take, _align, rotation_reference
+
+    # A joint held near 180 degrees: w >= 0 features flip sign between frames.
+    angles = np.radians(np.array([178.0, 182.0, 179.0, 181.0]))
+    q = quat.canonical(quat.from_axis_angle(np.array([0.0, 0.0, 1.0]), angles))
+    assert (q[:, 3] > 0).any() and (q[:, 3] < 0).any()  # the flips are there
+    take = Take("t", np.concatenate((q, np.zeros((4, 5))), axis=1), np.zeros((4, 6)), np.zeros((4, 1, 3)))
+    ref = rotation_reference([take, take, take, take, take], 1)
+    aligned = _align(take.x, ref)[:, :4]
+    mean = quat.normalize(aligned.mean(axis=0))
+    angle = np.degrees(np.linalg.norm(quat.log(mean)))
+    assert abs(angle - 180.0) < 1.0  # not cancelled out to a random rotation
+    naive = q.mean(axis=0)
+    assert np.linalg.norm(naive) < 0.1  # what averaging without alignment does

@@ -1,0 +1,342 @@
+"""The hierarchical multivariate HMM (method.md sections 6 and 7), built from
+segmented, registered training takes, and its model file.
+
+Structure:
+
+- **Upper level: phase segments.** Every phase segment of the training set (one
+  walking IC-LR, one running flight, one second of standing, ...) is a segment
+  state; its phase belongs to a behaviour (walk, turn-left, turn-right, run,
+  stand, jump, hop).
+- **Lower level: frames.** A segment's frames, registered (DTW) onto its phase's
+  reference so all segments of a phase have the same length, are left-to-right
+  frame states. Each frame state keeps its training sample: the IMU features y_i
+  (template emission N(y; y_i, sigma^2), Eq. 8-9) and the pose features x_i.
+- **Transitions** (parameters; the paper's "equal probabilities" is one setting):
+  inside a segment a frame goes to itself, the next frame or skips one
+  (``frame_self/next/skip``); from a segment's last frames the mass that moves on
+  goes to the first frame of every segment of the next phase (``segment_next``),
+  back to its own segment's start (``segment_self``), or to the first frame of
+  every segment of the other behaviours (``segment_exit``: a behaviour change in
+  mid-stride), each split evenly among the targets.
+- **Joint Gaussian per aligned frame** of a phase (Eq. 1-7): the mean of
+  [x; y] over the phase's segments at that registered frame, and the regression
+  from y to x: ``gain = S_xy (S_yy + reg)^-1``, shrunk towards zero when a phase
+  has few segments; conditional mean ``mu_x + gain (y - mu_y)`` and the diagonal
+  of the conditional covariance ``S_xx - gain S_yx``.
+
+Pose features stored per state are the rotations (4 J), root delta (3), yaw delta
+and root height (see :mod:`gaitcast.models.features`); joint angular velocities
+are left out of the stored poses to keep models small (the runtime differentiates
+its own output).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from gaitcast.models.model_file import ModelFile, load_model, save_model
+
+MODEL_KIND = "gaitcast-hierarchical-hmm"
+
+# name -> (dtype, ndim): what a model file must hold, checked on load.
+SCHEMA: dict[str, tuple[str, int]] = {
+    "state_y": ("<f2", 2),
+    "state_x": ("<f2", 2),
+    "state_segment": ("<i4", 1),
+    "state_frame": ("<i4", 1),
+    "segment_start": ("<i4", 1),
+    "segment_length": ("<i4", 1),
+    "segment_phase": ("<i4", 1),
+    "segment_take": ("<i4", 1),
+    "segment_original_length": ("<i4", 1),
+    "phase_behaviour": ("<i4", 1),
+    "phase_index": ("<i4", 1),
+    "phase_next": ("<i4", 1),
+    "phase_frames": ("<i4", 1),
+    "phase_gauss_start": ("<i4", 1),
+    "gauss_mu_x": ("<f4", 2),
+    "gauss_mu_y": ("<f4", 2),
+    "gauss_gain": ("<f4", 3),
+    "gauss_cond_var": ("<f4", 2),
+    "gauss_count": ("<i4", 1),
+    "emission_sigma": ("<f4", 1),
+    "skeleton_parents": ("<i8", 1),
+    "skeleton_offsets": ("<f8", 2),
+    "rotation_reference": ("<f4", 2),
+}
+REQUIRED_META = ("behaviours", "phases", "pose_features", "imu_features", "k_segments", "skeleton")
+
+
+@dataclass(frozen=True)
+class Transitions:
+    """Transition probabilities (each triple sums to one)."""
+
+    frame_self: float = 1 / 3
+    frame_next: float = 1 / 3
+    frame_skip: float = 1 / 3
+    segment_next: float = 1 / 3
+    segment_self: float = 1 / 3
+    segment_exit: float = 1 / 3
+
+    def __post_init__(self) -> None:
+        for triple in ((self.frame_self, self.frame_next, self.frame_skip), (self.segment_next, self.segment_self, self.segment_exit)):
+            if min(triple) < 0 or abs(sum(triple) - 1.0) > 1e-9:
+                raise ValueError(f"transition probabilities {triple} must be >= 0 and sum to 1")
+
+
+PAPER_TRANSITIONS = Transitions()
+"""The paper's setting: equal probabilities at each transition state."""
+
+
+@dataclass
+class HierarchicalModel:
+    """A trained model: the arrays of :data:`SCHEMA`, the transitions and the meta.
+
+    Attributes
+    ----------
+    arrays : dict of str to ndarray
+        Shapes: S states, G segments, P phases, Q aligned frames (all phases), D IMU
+        features, X pose features, J joints.
+    transitions : Transitions
+    meta : dict
+        Skeleton names, behaviours, feature configuration, sensor placement and
+        noise, segmentation parameters, provenance, licence.
+    sha256 : str
+        Content hash once saved or loaded.
+    """
+
+    arrays: dict[str, np.ndarray]
+    transitions: Transitions
+    meta: dict = field(default_factory=dict)
+    sha256: str = ""
+
+    @property
+    def num_states(self) -> int:
+        return len(self.arrays["state_segment"])
+
+    @property
+    def behaviours(self) -> list[str]:
+        return list(self.meta["behaviours"])
+
+    def save(self, path: str) -> str:
+        """Write the model file; returns (and records) its content hash."""
+        meta = dict(self.meta, kind=MODEL_KIND, transitions=asdict(self.transitions))
+        self.sha256 = save_model(path, self.arrays, meta)
+        return self.sha256
+
+    @classmethod
+    def load(cls, path: str) -> HierarchicalModel:
+        """Read and validate a model file (raises ModelError naming the problem)."""
+        from gaitcast.errors import ModelError
+
+        mf: ModelFile = load_model(path, required=SCHEMA)
+        if mf.meta.get("kind") != MODEL_KIND:
+            raise ModelError(f"{path}: not a gaitcast HMM model (kind {mf.meta.get('kind')!r})")
+        try:
+            transitions = Transitions(**mf.meta["transitions"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ModelError(f"{path}: bad transition parameters: {e}") from None
+        model = cls(mf.arrays, transitions, mf.meta, mf.sha256)
+        problem = model.inconsistency()
+        if problem:
+            raise ModelError(f"{path}: inconsistent model: {problem}")
+        return model
+
+    def inconsistency(self) -> str | None:
+        """What is wrong with the arrays' shapes and indices, or None."""
+        a, m = self.arrays, self.meta
+        s, g, p = len(a["state_segment"]), len(a["segment_start"]), len(a["phase_next"])
+        q = len(a["gauss_mu_x"])
+        # Each check runs only if the ones before it passed (they guard its indexing).
+        checks = [
+            (lambda: all(k in m for k in REQUIRED_META), f"meta lacks one of {', '.join(REQUIRED_META)}"),
+            (lambda: a["state_y"].shape[0] == s and a["state_x"].shape[0] == s and len(a["state_frame"]) == s, "state arrays differ in length"),
+            (lambda: all(len(a[k]) == g for k in ("segment_length", "segment_phase", "segment_take", "segment_original_length")), "segment arrays differ in length"),
+            (lambda: all(len(a[k]) == p for k in ("phase_behaviour", "phase_index", "phase_frames", "phase_gauss_start")), "phase arrays differ in length"),
+            (lambda: s > 0 and g > 0 and p > 0, "the model has no states"),
+            (lambda: a["segment_length"].min() >= 1 and a["segment_start"].min() >= 0 and int((a["segment_start"].astype(np.int64) + a["segment_length"]).max()) <= s, "segment outside the states"),
+            (lambda: a["state_segment"].min() >= 0 and a["state_segment"].max() < g, "state segment index out of range"),
+            (lambda: np.all(a["state_frame"] >= 0) and np.all(a["state_frame"] < a["segment_length"][a["state_segment"]]), "state frame index out of range"),
+            (lambda: min(a["segment_phase"].min(), a["phase_next"].min()) >= 0 and max(a["segment_phase"].max(), a["phase_next"].max()) < p, "phase index out of range"),
+            (lambda: a["phase_behaviour"].min() >= 0 and a["phase_behaviour"].max() < len(m["behaviours"]), "behaviour index out of range"),
+            (lambda: a["gauss_gain"].shape[0] == q == a["gauss_mu_y"].shape[0] == len(a["gauss_cond_var"]) and int((a["phase_gauss_start"].astype(np.int64) + a["phase_frames"]).max()) <= q, "Gaussian arrays differ in length"),
+            (lambda: a["emission_sigma"].shape == (a["state_y"].shape[1],) and np.all(a["emission_sigma"] > 0), "emission sigma does not match the IMU features or is not positive"),
+        ]
+        for ok, message in checks:
+            if not ok():
+                return message
+        return None
+
+
+def conditional_gaussian(x: np.ndarray, y: np.ndarray, reg: float = 1e-3, shrink: float = 10.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and regression of x given y from paired samples (Eq. 5-7).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, X)
+    y : ndarray, shape (n, D)
+    reg : float
+        Added to the diagonal of S_yy, relative to its mean variance.
+    shrink : float
+        The gain is scaled by n / (n + shrink): few samples, little regression.
+
+    Returns
+    -------
+    mu_x : (X,), mu_y : (D,), gain : (X, D), cond_var : (X,)
+        ``E[x | y] = mu_x + gain (y - mu_y)``; ``cond_var`` the diagonal of
+        ``S_xx - gain S_yx``.
+    """
+    n = len(x)
+    mu_x, mu_y = x.mean(axis=0), y.mean(axis=0)
+    if n < 2:
+        return mu_x, mu_y, np.zeros((x.shape[1], y.shape[1])), np.zeros(x.shape[1])
+    dx, dy = x - mu_x, y - mu_y
+    s_xy = dx.T @ dy / (n - 1)
+    s_yy = dy.T @ dy / (n - 1)
+    s_yy = s_yy + np.eye(len(s_yy)) * (reg * max(np.trace(s_yy) / len(s_yy), 1e-12))
+    gain = np.linalg.solve(s_yy, s_xy.T).T * (n / (n + shrink))
+    cond_var = np.maximum((dx**2).sum(axis=0) / (n - 1) - np.sum(gain * s_xy, axis=1), 0.0)
+    return mu_x, mu_y, gain, cond_var
+
+
+def _leave_split(model: HierarchicalModel) -> np.ndarray:
+    """Per segment: the share of leaving mass sent (next phase, own start, exit),
+    renormalised over the targets that exist. Shape (G, 3)."""
+    a, t = model.arrays, model.transitions
+    phases = a["segment_phase"]
+    behaviour = a["phase_behaviour"][phases]
+    counts_per_phase = np.bincount(phases, minlength=len(a["phase_next"]))
+    has_next = counts_per_phase[a["phase_next"][phases]] > 0
+    has_other = np.array([np.any(behaviour != b) for b in behaviour]) if len(behaviour) else np.zeros(0, bool)
+    split = np.stack((np.where(has_next, t.segment_next, 0.0), np.full(len(phases), t.segment_self), np.where(has_other, t.segment_exit, 0.0)), axis=1)
+    return split / split.sum(axis=1, keepdims=True)
+
+
+def transition_matrix(model: HierarchicalModel) -> sp.csr_matrix:
+    """The state transition matrix A (S x S, rows sum to one), sparse.
+
+    Only for small models (tests, checks): exits connect every segment end to every
+    other behaviour's segment starts. :func:`forward_step` applies the same rules
+    in O(S) without it.
+    """
+    a, t = model.arrays, model.transitions
+    starts, lengths, phases = a["segment_start"], a["segment_length"], a["segment_phase"]
+    behaviour = a["phase_behaviour"][phases]
+    split = _leave_split(model)
+    rows, cols, vals = [], [], []
+    for g in range(len(starts)):
+        first, n = int(starts[g]), int(lengths[g])
+        nxt = starts[phases == a["phase_next"][phases[g]]]
+        others = starts[behaviour != behaviour[g]]
+        for k in range(n):
+            i = first + k
+            moves = [(i, t.frame_self)]
+            leave = 0.0
+            for step, p in ((1, t.frame_next), (2, t.frame_skip)):
+                if k + step < n:
+                    moves.append((i + step, p))
+                else:
+                    leave += p
+            if leave:
+                for dest, share in ((nxt, split[g, 0]), (np.array([first]), split[g, 1]), (others, split[g, 2])):
+                    moves += [(int(d), leave * share / len(dest)) for d in dest] if share else []
+            for j, p in moves:
+                rows.append(i)
+                cols.append(j)
+                vals.append(p)
+    s = model.num_states
+    return sp.csr_matrix((vals, (rows, cols)), shape=(s, s))
+
+
+@dataclass
+class ForwardPlan:
+    """Index arrays for :func:`forward_step` (computed once per model)."""
+
+    prev1: np.ndarray  # (S,) state i-1 in the same segment, or -1
+    prev2: np.ndarray  # (S,) state i-2 in the same segment, or -1
+    last: np.ndarray  # (G,) last state of each segment
+    last2: np.ndarray  # (G,) the one before it, or -1 for one-frame segments
+    split: np.ndarray  # (G, 3) next / self / exit shares
+    phase_next: np.ndarray  # (P,)
+    segment_phase: np.ndarray  # (G,)
+    segment_behaviour: np.ndarray  # (G,)
+    segment_start: np.ndarray  # (G,)
+    per_phase: np.ndarray  # (P,) segments in each phase
+    per_behaviour: np.ndarray  # (B,) segments in each behaviour
+
+
+def forward_plan(model: HierarchicalModel) -> ForwardPlan:
+    a = model.arrays
+    s = model.num_states
+    frame = a["state_frame"]
+    idx = np.arange(s)
+    starts, lengths, phases = a["segment_start"].astype(np.int64), a["segment_length"].astype(np.int64), a["segment_phase"]
+    behaviour = a["phase_behaviour"][phases]
+    return ForwardPlan(
+        prev1=np.where(frame >= 1, idx - 1, -1),
+        prev2=np.where(frame >= 2, idx - 2, -1),
+        last=starts + lengths - 1,
+        last2=np.where(lengths >= 2, starts + lengths - 2, -1),
+        split=_leave_split(model),
+        phase_next=a["phase_next"],
+        segment_phase=phases,
+        segment_behaviour=behaviour,
+        segment_start=starts,
+        per_phase=np.bincount(phases, minlength=len(a["phase_next"])),
+        per_behaviour=np.bincount(behaviour, minlength=int(behaviour.max(initial=-1)) + 1),
+    )
+
+
+def forward_step(model: HierarchicalModel, plan: ForwardPlan, alpha: np.ndarray) -> np.ndarray:
+    """One application of the transitions, A^T alpha, in O(S) (numpy reference)."""
+    t = model.transitions
+    out = t.frame_self * alpha
+    ok1, ok2 = plan.prev1 >= 0, plan.prev2 >= 0
+    out[ok1] += t.frame_next * alpha[plan.prev1[ok1]]
+    out[ok2] += t.frame_skip * alpha[plan.prev2[ok2]]
+    # Mass leaving each segment: next from the last frame, skip from the last two.
+    before_last = np.where(plan.last2 >= 0, alpha[np.maximum(plan.last2, 0)], 0.0)
+    leave = (t.frame_next + t.frame_skip) * alpha[plan.last] + t.frame_skip * before_last
+    to_next, to_self, to_exit = (leave[:, None] * plan.split).T
+    incoming = to_self.copy()
+    # Next phase: each phase's outflow spread over the segments of its next phase.
+    flow = np.bincount(plan.phase_next[plan.segment_phase], weights=to_next, minlength=len(plan.per_phase))
+    incoming += flow[plan.segment_phase] / np.maximum(plan.per_phase[plan.segment_phase], 1)
+    # Exit: each behaviour's outflow spread over every segment of the other behaviours.
+    n = len(plan.segment_start)
+    out_b = np.bincount(plan.segment_behaviour, weights=to_exit, minlength=len(plan.per_behaviour))
+    share = out_b / np.maximum(n - plan.per_behaviour, 1)
+    incoming += share.sum() - share[plan.segment_behaviour]
+    np.add.at(out, plan.segment_start, incoming)
+    return out
+
+
+def forward_log_likelihood(model: HierarchicalModel, y: np.ndarray, plan: ForwardPlan | None = None) -> float:
+    """log p(y_1..T) under the model, by the scaled forward recursion (Eq. 14).
+
+    The numpy reference the runtime kernels will be tested against; here it lets
+    training compare transition settings on held-out takes.
+
+    Parameters
+    ----------
+    y : ndarray, shape (T, D)
+        IMU features of one take.
+    """
+    plan = plan or forward_plan(model)
+    templates = model.arrays["state_y"].astype(np.float64)
+    sigma = model.arrays["emission_sigma"].astype(np.float64)
+    log_norm = -np.sum(np.log(sigma)) - 0.5 * len(sigma) * np.log(2 * np.pi)
+    alpha = np.full(model.num_states, 1.0 / model.num_states)
+    total = 0.0
+    for t, yt in enumerate(y):
+        z = (((templates - yt) / sigma) ** 2).sum(axis=1)
+        shift = z.min()
+        b = np.exp(-0.5 * (z - shift))
+        alpha = (forward_step(model, plan, alpha) if t else alpha) * b
+        c = alpha.sum()
+        total += np.log(c) - 0.5 * shift + log_norm
+        alpha /= c
+    return float(total)

@@ -1,0 +1,134 @@
+"""The hierarchical HMM: Gaussian conditioning, transitions, forward pass, model files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from gaitcast.errors import ModelError
+from gaitcast.models.hmm import (
+    SCHEMA,
+    HierarchicalModel,
+    Transitions,
+    conditional_gaussian,
+    forward_log_likelihood,
+    forward_plan,
+    forward_step,
+    transition_matrix,
+)
+from gaitcast.models.model_file import load_model, save_model
+from gaitcast.models.samples import resolve_bvh
+from gaitcast.models.training import TrainConfig, train
+
+
+@pytest.fixture(scope="module")
+def small_model(tmp_path_factory, fixtures):
+    model, summary = train([resolve_bvh("sample:walk"), str(fixtures / "bandai_run.bvh")], TrainConfig(holdout=0.0), show_progress=False)
+    return model, summary
+
+
+def test_conditional_gaussian_matches_the_direct_formula():
+    rng = np.random.default_rng(7)
+    z = rng.multivariate_normal(np.zeros(5), np.cov(rng.normal(size=(5, 50))), size=400)
+    x, y = z[:, :3], z[:, 3:]
+    mu_x, mu_y, gain, cond_var = conditional_gaussian(x, y, reg=0.0, shrink=0.0)
+    s = np.cov(z.T)
+    direct_gain = s[:3, 3:] @ np.linalg.inv(s[3:, 3:])
+    np.testing.assert_allclose(gain, direct_gain, rtol=1e-9)
+    np.testing.assert_allclose(cond_var, np.diag(s[:3, :3] - direct_gain @ s[3:, :3]), rtol=1e-9)
+    y0 = np.array([0.3, -1.0])
+    np.testing.assert_allclose(mu_x + gain @ (y0 - mu_y), x.mean(0) + direct_gain @ (y0 - y.mean(0)))
+    _, _, shrunk, _ = conditional_gaussian(x[:5], y[:5], shrink=10.0)
+    _, _, plain, _ = conditional_gaussian(x[:5], y[:5], shrink=0.0)
+    np.testing.assert_allclose(shrunk, plain * 5 / 15, rtol=1e-6)  # few samples: little regression
+
+
+def test_trained_model_has_walk_and_run_phases_and_the_licence(small_model):
+    model, summary = small_model
+    names = [tuple(p) for p in model.meta["phases"]]
+    assert ("walk", "IC-LR") in names and ("run", "flight-1") in names
+    assert summary["segments_per_phase"]["walk/IC-LR"] == 7
+    assert model.meta["licence"].startswith("CC BY-NC 4.0")
+    assert model.inconsistency() is None
+
+
+@pytest.mark.parametrize("transitions", [Transitions(), Transitions(0.2, 0.7, 0.1, 0.9, 0.05, 0.05), Transitions(0.5, 0.5, 0.0, 1.0, 0.0, 0.0)])
+def test_transition_rows_sum_to_one_and_the_fast_step_equals_the_matrix(small_model, transitions):
+    model, _ = small_model
+    model.transitions = transitions
+    A = transition_matrix(model)
+    np.testing.assert_allclose(np.asarray(A.sum(axis=1)).ravel(), 1.0, atol=1e-12)
+    alpha = np.random.default_rng(3).random(model.num_states)
+    np.testing.assert_allclose(forward_step(model, forward_plan(model), alpha), A.T @ alpha, atol=1e-12)
+
+
+def test_forward_log_likelihood_equals_the_direct_recursion(small_model):
+    model, _ = small_model
+    model.transitions = Transitions()
+    y = model.arrays["state_y"][:12].astype(np.float64) + 0.1
+    A = transition_matrix(model).toarray()
+    mu, sigma = model.arrays["state_y"].astype(np.float64), model.arrays["emission_sigma"].astype(np.float64)
+    b = np.exp(-0.5 * (((mu[None] - y[:, None]) / sigma) ** 2).sum(-1)) / np.prod(sigma * np.sqrt(2 * np.pi))
+    alpha = np.full(model.num_states, 1 / model.num_states) * b[0]
+    for t in range(1, len(y)):
+        alpha = (A.T @ alpha) * b[t]
+    assert forward_log_likelihood(model, y) == pytest.approx(np.log(alpha.sum()), rel=1e-9)
+
+
+def test_model_round_trip(small_model, tmp_path):
+    model, _ = small_model
+    path = str(tmp_path / "m.gcm")
+    digest = model.save(path)
+    back = HierarchicalModel.load(path)
+    assert back.sha256 == digest and back.transitions == model.transitions
+    for name in SCHEMA:
+        np.testing.assert_array_equal(back.arrays[name], model.arrays[name])
+    assert json.dumps(back.meta["phases"]) == json.dumps(model.meta["phases"])
+
+
+def test_malformed_models_get_clear_errors(small_model, tmp_path):
+    model, _ = small_model
+    arrays = dict(model.arrays)
+    meta = dict(model.meta, kind="gaitcast-hierarchical-hmm", transitions={"frame_self": 0.5})
+    partial = {k: v for k, v in arrays.items() if k != "gauss_gain"}
+    save_model(tmp_path / "missing.gcm", partial, meta)
+    with pytest.raises(ModelError, match="missing array 'gauss_gain'"):
+        HierarchicalModel.load(str(tmp_path / "missing.gcm"))
+    save_model(tmp_path / "kind.gcm", arrays, dict(meta, kind="something-else"))
+    with pytest.raises(ModelError, match="not a gaitcast HMM model"):
+        HierarchicalModel.load(str(tmp_path / "kind.gcm"))
+    save_model(tmp_path / "trans.gcm", arrays, meta)
+    with pytest.raises(ModelError, match="bad transition parameters"):
+        HierarchicalModel.load(str(tmp_path / "trans.gcm"))
+    bad = dict(arrays, segment_start=arrays["segment_start"] + 10_000)
+    good_meta = dict(meta, transitions={"frame_self": 1 / 3, "frame_next": 1 / 3, "frame_skip": 1 / 3, "segment_next": 1 / 3, "segment_self": 1 / 3, "segment_exit": 1 / 3})
+    save_model(tmp_path / "bad.gcm", bad, good_meta)
+    with pytest.raises(ModelError, match="inconsistent model: segment outside the states"):
+        HierarchicalModel.load(str(tmp_path / "bad.gcm"))
+    assert load_model(tmp_path / "bad.gcm").meta["kind"] == "gaitcast-hierarchical-hmm"
+
+
+def test_transitions_must_be_probabilities():
+    with pytest.raises(ValueError, match="must be >= 0 and sum to 1"):
+        Transitions(0.5, 0.5, 0.5)
+
+
+def test_interpolated_pose_follows_the_mass(small_model):
+    from gaitcast.models import quat
+    from gaitcast.models.training import interpolated_pose
+
+    model, _ = small_model
+    n_rot = model.meta["pose_features"]["rotations"]
+    alpha = np.zeros(model.num_states)
+    alpha[17] = 1.0
+    expected = quat.normalize(model.arrays["state_x"][17, :n_rot].astype(np.float64).reshape(-1, 4))
+    for k in (1, 4):
+        np.testing.assert_allclose(interpolated_pose(model, alpha, k), expected, atol=1e-12)
+    # Two segments sharing the mass evenly: the estimate lies between their poses.
+    a, b = 0, int(model.arrays["segment_start"][-1])
+    alpha[:] = 0.0
+    alpha[a] = alpha[b] = 0.5
+    est = interpolated_pose(model, alpha, 2)
+    qa = quat.normalize(model.arrays["state_x"][a, :n_rot].astype(np.float64).reshape(-1, 4))
+    qb = quat.align_hemisphere(quat.normalize(model.arrays["state_x"][b, :n_rot].astype(np.float64).reshape(-1, 4)), qa)
+    np.testing.assert_allclose(est, quat.normalize(qa + qb), atol=1e-12)
