@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from gaitcast.argtypes import positive_float, probability
 from gaitcast.daemon.emulator import U32, EmulatedSensor, Settings
 from gaitcast.errors import ConfigError, DeviceError
 from gaitcast.models.bvh import read_bvh
@@ -305,14 +306,6 @@ def run_emulator(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from gaitcast.models.cmd_synth_imu import positive_float
-
-    def probability(text: str) -> float:
-        value = float(text)
-        if not 0.0 <= value < 1.0:
-            raise argparse.ArgumentTypeError(f"a probability in [0, 1), got {text}")
-        return value
-
     p = argparse.ArgumentParser(prog="gaitcast emulate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_mutually_exclusive_group()
     src.add_argument("--bvh", default="sample:walk", help="take to synthesise the IMU from (default sample:walk)")

@@ -18,7 +18,7 @@ import numpy as np
 from gaitcast.daemon.sensor import ThreeSpaceSensor
 from gaitcast.models.decimate import Decimator
 from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_frame_features, imu_sample_channels
-from gaitcast.models.cmd_synth_imu import positive_float
+from gaitcast.argtypes import positive_float
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -17,7 +17,7 @@ import sys
 
 from gaitcast.errors import ConfigError
 from gaitcast.models.bvh import read_bvh
-from gaitcast.models.cmd_synth_imu import positive_float
+from gaitcast.argtypes import positive_float
 from gaitcast.models.samples import resolve_bvh
 from gaitcast.models.segmentation import segment_motion
 from gaitcast.models.progress import progress

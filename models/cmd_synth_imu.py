@@ -13,6 +13,7 @@ import sys
 
 import numpy as np
 
+from gaitcast.argtypes import positive_float
 from gaitcast.errors import ConfigError
 from gaitcast.models.bvh import UNIT_SCALES, read_bvh
 from gaitcast.models.contacts import foot_contacts
@@ -21,17 +22,6 @@ from gaitcast.models.imu_io import save_imu
 from gaitcast.models.joint_map import detect_joint_map, load_joint_map
 from gaitcast.models.samples import resolve_bvh
 from gaitcast.models.virtual_imu import NoiseModel, SensorPlacement, synthesize_imu
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-    return value
 
 
 def units_arg(text: str) -> str | float:

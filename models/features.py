@@ -178,13 +178,21 @@ def heading_angle(left_hip: np.ndarray, right_hip: np.ndarray) -> np.ndarray:
     return np.arctan2(forward[:, 0], forward[:, 2])
 
 
+def body_heading(joint_map: JointMap, global_positions: np.ndarray) -> np.ndarray:
+    """Unwrapped facing direction of every frame, radians, shape (F,), from forward
+    kinematics positions (F, J, 3) (see :func:`heading_angle`)."""
+    left = global_positions[:, joint_map.joint("left_upper_leg")]
+    right = global_positions[:, joint_map.joint("right_upper_leg")]
+    return np.unwrap(heading_angle(left, right))
+
+
 def pose_features(motion: Motion, joint_map: JointMap | None = None) -> PoseFeatures:
     """30 Hz pose features of ``motion`` (resampled to 30 Hz first when needed)."""
     motion = motion.resample(FRAME_RATE)
     jm = joint_map or detect_joint_map(motion.skeleton, motion.source)
     rot_g, pos_g = motion.forward_kinematics()
     hips = jm.joint("hips")
-    heading = np.unwrap(heading_angle(pos_g[:, jm.joint("left_upper_leg")], pos_g[:, jm.joint("right_upper_leg")]))
+    heading = body_heading(jm, pos_g)
     heading_q = quat.from_axis_angle(UP, heading)
 
     rotations = motion.rotations.copy()

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gaitcast.models.contacts import ContactThresholds, foot_contacts
-from gaitcast.models.features import FRAME_RATE, heading_angle
+from gaitcast.models.features import FRAME_RATE, body_heading
 from gaitcast.models.joint_map import JointMap, detect_joint_map
 from gaitcast.models.skeleton import Motion
 
@@ -237,7 +237,7 @@ def segment_motion(motion: Motion, joint_map: JointMap | None = None, config: Se
     per = int(EVENT_RATE // FRAME_RATE)  # event samples per 30 Hz frame
     c = {k: _debounce(v, per) for k, v in foot_contacts(fine, jm, config.contacts).contacts.items()}
     rot_g, pos_g = fine.forward_kinematics()
-    heading = np.unwrap(heading_angle(pos_g[:, jm.joint("left_upper_leg")], pos_g[:, jm.joint("right_upper_leg")]))
+    heading = body_heading(jm, pos_g)
     forward = np.stack((np.sin(heading), np.zeros_like(heading), np.cos(heading)), axis=1)
     ahead = np.sum((jm.positions(rot_g, pos_g, "left_foot") - jm.positions(rot_g, pos_g, "right_foot")) * forward, axis=1)
     lce, rce = ahead > 0, ahead < 0

@@ -79,9 +79,6 @@ class Skeleton:
             p = int(self.parents[p])
         return out
 
-    def has_position_channels(self, j: int) -> bool:
-        return any(c in POSITION_CHANNELS for c in self.channels[j])
-
     def forward_kinematics(
         self, rotations: np.ndarray, translations: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
