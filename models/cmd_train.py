@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="model file to write")
     p.add_argument("--holdout", type=float, default=0.1, help="fraction of takes held out for validation (default 0.1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and the sensor noise")
+    p.add_argument("--misalign", type=float, default=TrainConfig.misalign_deg, metavar="DEG", help="turn each take's virtual sensor this far about a random axis (mounting variety; default %(default)s)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     return p
 
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     paths = [resolve_bvh(p) for p in args.bvh]
     command = "gaitcast train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[2:]))
     try:
-        model, summary = train(paths, TrainConfig(holdout=args.holdout, seed=args.seed), command=command, show_progress=not args.json)
+        model, summary = train(paths, TrainConfig(holdout=args.holdout, seed=args.seed, misalign_deg=args.misalign), command=command, show_progress=not args.json)
     except ValueError as e:
         raise ConfigError(str(e)) from None
     digest = model.save(args.output)

@@ -127,6 +127,31 @@ def imu_features(
     return frames, imu_frame_features(frames.values, config)
 
 
+FORWARD = np.array([0.0, 0.0, 1.0])
+"""The sensor's +Z axis: out of the front of the shin."""
+
+
+def sensor_forward(orientation: np.ndarray) -> np.ndarray:
+    """The sensor's forward axis in the world, (n, 3), from its orientation
+    (n, 4) (sensor -> world, w-first): the per-sample channels whose 30 Hz mean
+    gives :func:`sensor_yaw`."""
+    return quat.rotate(orientation, FORWARD)
+
+
+def sensor_yaw(forward: np.ndarray) -> np.ndarray:
+    """Heading of the sensor's forward axis about +Y, radians, (M,), from
+    decimated forward axes (M, 3) (zero along +Z, positive towards +X, as
+    :func:`heading_angle`). Not a model feature (it depends on where the world's
+    zero is); the runtime uses it to keep its heading from drifting."""
+    return np.arctan2(forward[:, 0], forward[:, 2])
+
+
+def stream_yaw(stream: ImuStream, n_frames: int, origin: float = 0.0) -> np.ndarray:
+    """:func:`sensor_yaw` of a whole stream at 30 Hz, (n_frames,), unwrapped."""
+    frames = decimate(stream.t, sensor_forward(stream.quat), FRAME_RATE, origin)
+    return np.unwrap(sensor_yaw(frames.values[:n_frames]))
+
+
 @dataclass
 class PoseFeatures:
     """Pose features of a motion at 30 Hz (see the module docstring).

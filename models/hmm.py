@@ -25,9 +25,12 @@ Structure:
   of the conditional covariance ``S_xx - gain S_yx``.
 
 Pose features stored per state are the rotations (4 J), root delta (3), yaw delta
-and root height (see :mod:`gaitcast.models.features`); joint angular velocities
-are left out of the stored poses to keep models small (the runtime differentiates
-its own output).
+and root height (see :mod:`gaitcast.models.features`), then whether each foot is
+on the ground (2) and where the sensor's forward axis points relative to the
+body's heading (cos, sin), which the runtime uses for foot clean-up and to keep
+its heading from drifting; joint angular velocities are left out to keep models
+small. The model's ``pose_features`` meta states the layout. The runtime
+(:mod:`gaitcast.models.runtime`) reads these arrays through numba kernels.
 """
 
 from __future__ import annotations
@@ -120,6 +123,29 @@ class HierarchicalModel:
     @property
     def behaviours(self) -> list[str]:
         return list(self.meta["behaviours"])
+
+    def joint_index(self, part: str) -> int:
+        """Skeleton index of a joint-map part (``"hips"``, ``"left_foot"``, ...)."""
+        return list(self.meta["skeleton"]["names"]).index(self.meta["joint_map"]["parts"][part].split("/")[0])
+
+    def tiled(self, copies: int) -> HierarchicalModel:
+        """The model with its segments repeated ``copies`` times (same phases and
+        Gaussians): a bigger model of real data, for benchmarks."""
+        a = self.arrays
+        s, g = self.num_states, len(a["segment_start"])
+        takes = int(a["segment_take"].max()) + 1
+        rep = lambda k, step=0: np.concatenate([a[k] + np.asarray(i * step, dtype=a[k].dtype) for i in range(copies)])  # noqa: E731
+        arrays = dict(a)
+        arrays.update(
+            state_y=np.tile(a["state_y"], (copies, 1)), state_x=np.tile(a["state_x"], (copies, 1)),
+            state_segment=rep("state_segment", g), state_frame=rep("state_frame"),
+            segment_start=rep("segment_start", s), segment_length=rep("segment_length"), segment_phase=rep("segment_phase"),
+            segment_take=rep("segment_take", takes), segment_original_length=rep("segment_original_length"),
+        )
+        meta = dict(self.meta)
+        if "summary" in meta:
+            meta["summary"] = dict(meta["summary"], frames=meta["summary"].get("frames", 0) * copies)
+        return HierarchicalModel(arrays, self.transitions, meta)
 
     def save(self, path: str) -> str:
         """Write the model file; returns (and records) its content hash."""
@@ -268,6 +294,17 @@ class ForwardPlan:
     per_behaviour: np.ndarray  # (B,) segments in each behaviour
 
 
+    def kernel_args(self) -> tuple[np.ndarray, ...]:
+        """The arrays :func:`gaitcast.models.kernels.predict` takes, in its order,
+        contiguous (int64 indices, float64 shares)."""
+        i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
+        return (
+            i64(self.prev1), i64(self.prev2), i64(self.last), i64(self.last2), np.ascontiguousarray(self.split, dtype=np.float64),
+            i64(self.phase_next), i64(self.segment_phase), i64(self.segment_behaviour), i64(self.segment_start),
+            i64(self.per_phase), i64(self.per_behaviour),
+        )
+
+
 def forward_plan(model: HierarchicalModel) -> ForwardPlan:
     a = model.arrays
     s = model.num_states
@@ -332,11 +369,21 @@ def forward_log_likelihood(model: HierarchicalModel, y: np.ndarray, plan: Forwar
     alpha = np.full(model.num_states, 1.0 / model.num_states)
     total = 0.0
     for t, yt in enumerate(y):
-        z = (((templates - yt) / sigma) ** 2).sum(axis=1)
-        shift = z.min()
-        b = np.exp(-0.5 * (z - shift))
-        alpha = (forward_step(model, plan, alpha) if t else alpha) * b
-        c = alpha.sum()
-        total += np.log(c) - 0.5 * shift + log_norm
-        alpha /= c
+        alpha, log_c = emission_update(forward_step(model, plan, alpha) if t else alpha, templates, yt, sigma)
+        total += log_c + log_norm
     return float(total)
+
+
+def emission_update(pred: np.ndarray, templates: np.ndarray, y: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, float]:
+    """Template emissions times the predicted mass, scaled (Eq. 14, numpy).
+
+    Returns the filtered mass (S,) and ``log sum_i pred_i exp(-z_i / 2)`` (without
+    the Gaussian's normaliser), shifted by the nearest reachable state so that
+    neither the exponentials nor the sum under- or overflow.
+    """
+    z = (((templates - y) / sigma) ** 2).sum(axis=1)
+    reachable = pred > 0
+    shift = z[reachable].min()
+    alpha = np.where(reachable, pred * np.exp(-0.5 * (np.where(reachable, z, shift) - shift)), 0.0)
+    c = alpha.sum()
+    return alpha / c, float(np.log(c) - 0.5 * shift)

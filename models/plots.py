@@ -120,3 +120,49 @@ def plot_segmentation(path: str | os.PathLike, seg, title: str) -> None:
     fig.tight_layout()
     fig.savefig(os.fspath(path), dpi=110)
     plt.close(fig)
+
+
+def plot_evaluation(path: str | os.PathLike, take, pred, pos_g: np.ndarray, names: list[str], phases: list[str], hips: int) -> None:
+    """Ground truth against reconstruction over time for a few joints, and the
+    phase posterior with the take's own phases marked.
+
+    Parameters
+    ----------
+    take : gaitcast.models.evaluation.TakeData
+    pred : gaitcast.models.evaluation.Prediction
+    pos_g : ndarray, shape (F, J, 3)
+        The prediction's global joint positions, metres.
+    names : list of str
+        Joint names; phases : phase names of the posterior's columns.
+    """
+    plt = _pyplot()
+    n = len(pos_g)
+    t = np.arange(n) / 30.0
+    wanted = [j for j in ("LowerLeg_R", "Foot_R", "Foot_L", "Hand_L", "Hand_R", "Head") if j in names][:5]
+    if len(wanted) < 3:
+        wanted = names[-3:]
+    fig, axes = plt.subplots(len(wanted) + 1, 1, figsize=(11, 2.0 * len(wanted) + 3.5), sharex=True,
+                             gridspec_kw={"height_ratios": [1] * len(wanted) + [2]})
+    for ax, name in zip(axes, wanted):
+        j = names.index(name)
+        for dim, label, colour in ((1, "height", "tab:blue"), (0, "x (root-relative)", "tab:orange"), (2, "z (root-relative)", "tab:green")):
+            truth = take.truth_pos[:, j, dim] - (take.truth_pos[:, hips, dim] if dim != 1 else 0.0)
+            est = pos_g[:, j, dim] - (pos_g[:, hips, dim] if dim != 1 else 0.0)
+            ax.plot(t, truth, color=colour, lw=1.2, label=f"{label}, truth")
+            ax.plot(t, est, color=colour, lw=1.0, ls="--", label=f"{label}, reconstruction")
+        ax.set_ylabel(f"{name}\n(m)")
+    axes[0].legend(loc="upper right", fontsize=7, ncol=3)
+    ax = axes[-1]
+    if pred.posterior is not None:
+        ax.imshow(pred.posterior.T, aspect="auto", origin="lower", cmap="Greys", extent=(0, n / 30.0, -0.5, len(phases) - 0.5), vmin=0, vmax=1, interpolation="nearest")
+        truth_idx = [phases.index(p) if p in phases else np.nan for p in take.phase_names]
+        ax.plot(t, truth_idx, ".", color="tab:red", ms=2, label="the take's own phase (segmentation)")
+        ax.set_yticks(range(len(phases)))
+        ax.set_yticklabels(phases, fontsize=5)
+        ax.legend(loc="upper right", fontsize=7)
+    ax.set_xlabel("time (s)")
+    ax.set_title("phase posterior (darker = more probable)", fontsize=9)
+    fig.suptitle(f"evaluation: {os.path.basename(take.path)}  (solid: truth, dashed: reconstruction)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=64)
+    plt.close(fig)

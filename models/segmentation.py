@@ -126,6 +126,15 @@ class Segmentation:
     times: np.ndarray
     heading: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
 
+    def feet_down(self, n: int) -> np.ndarray:
+        """Whether each foot (left, right) touches the ground (heel or toe) in the
+        first ``n`` frames, as 0.0 / 1.0, shape (n, 2); frames past the end are 0."""
+        out = np.zeros((n, 2))
+        m = min(n, len(self.contacts["left_heel"]))
+        out[:m, 0] = self.contacts["left_heel"][:m] | self.contacts["left_toe"][:m]
+        out[:m, 1] = self.contacts["right_heel"][:m] | self.contacts["right_toe"][:m]
+        return out
+
     def phase_per_frame(self) -> tuple[list[str | None], np.ndarray]:
         """Behaviour (None outside segments) and phase index (-1) of every frame."""
         behaviour: list[str | None] = [None] * len(self.times)

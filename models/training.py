@@ -26,12 +26,13 @@ import numpy as np
 from gaitcast import __version__
 from gaitcast.models import quat
 from gaitcast.models.bvh import read_bvh
-from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_features, pose_features
+from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_features, pose_features, stream_yaw
 from gaitcast.models.hmm import (
     PAPER_TRANSITIONS,
     HierarchicalModel,
     Transitions,
     conditional_gaussian,
+    emission_update,
     forward_log_likelihood,
     forward_plan,
     forward_step,
@@ -58,7 +59,8 @@ class TrainConfig:
 
     native_rate: float = 200.0
     noise: str = "low"
-    features: ImuFeatureConfig = ImuFeatureConfig()
+    misalign_deg: float = 6.0  # each take's sensor turned this far about its own random axis (mounting variety)
+    features: ImuFeatureConfig = ImuFeatureConfig(gravity_direction=True)
     placement: SensorPlacement = SensorPlacement()
     segmentation: SegmentationConfig = SegmentationConfig()
     holdout: float = 0.1
@@ -86,7 +88,8 @@ def _licence(schemes: set[str]) -> str:
     return "inherited from the training data (see their licences)"
 
 
-def _file_sha256(path: str) -> str:
+def file_sha256(path: str) -> str:
+    """Hex SHA-256 of a file's bytes (provenance)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -100,16 +103,33 @@ def prepare_take(path: str, index: int, config: TrainConfig) -> tuple[Take, obje
     jm = detect_joint_map(motion.skeleton, motion.source)
     pf = pose_features(motion, jm)
     n = len(pf.heading)
-    noise = NoiseModel.level(config.noise, seed=config.seed * 100_003 + index)
+    noise = NoiseModel.level(config.noise, misalign_deg=config.misalign_deg, seed=config.seed * 100_003 + index)
     stream = synthesize_imu(motion, joint_map=jm, placement=config.placement, noise=noise, rate=config.native_rate)
     _, y = imu_features(stream, config.features, n_frames=n)
-    x = np.concatenate((pf.rotations.reshape(n, -1), pf.root_delta, pf.yaw_delta[:, None], pf.root_height[:, None]), axis=1)
+    seg = segment_motion(motion, jm, config.segmentation)
+    x = pose_columns(pf, seg.feet_down(n), stream_yaw(stream, n))
     motion30 = motion.resample(FRAME_RATE)
     _, pos = motion30.forward_kinematics()
     shape = heading_free_positions(pos, jm.joint("hips"), pf.heading)
-    seg = segment_motion(motion, jm, config.segmentation)
     take = Take(path, x, y, shape, jm.scheme, [s for s in seg.segments if s.stop <= n and len(s) >= 1])
     return take, motion.skeleton
+
+
+def pose_columns(pf, feet_down: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """The stored pose features of a take (F, X), in the order the model's
+    ``pose_features`` meta states.
+
+    Parameters
+    ----------
+    pf : PoseFeatures
+    feet_down : ndarray, shape (F, 2)
+    yaw : ndarray, shape (F,)
+        The sensor's yaw (:func:`gaitcast.models.features.stream_yaw`); stored
+        relative to the body's heading as (cos, sin).
+    """
+    n = len(pf.heading)
+    rel = yaw[:n] - pf.heading
+    return np.concatenate((pf.rotations.reshape(n, -1), pf.root_delta, pf.yaw_delta[:, None], pf.root_height[:, None], feet_down, np.cos(rel)[:, None], np.sin(rel)[:, None]), axis=1)
 
 
 def rotation_reference(takes: list[Take], n_joints: int) -> np.ndarray:
@@ -217,13 +237,13 @@ def build_model(takes: list[Take], skeleton, config: TrainConfig, transitions: T
         "behaviours": list(BEHAVIOURS),
         "phases": [[b, PHASES[b][p]] for b, p in phases],
         "skeleton": {"names": list(skeleton.names), "channels": [list(c) for c in skeleton.channels]},
-        "pose_features": {"rotations": n_rot, "root_delta": 3, "yaw_delta": 1, "root_height": 1, "order": "rotations (w,x,y,z per joint), root_delta (forward, left, up; m), yaw_delta (rad), root_height (m)"},
+        "pose_features": {"rotations": n_rot, "root_delta": 3, "yaw_delta": 1, "root_height": 1, "contacts": 2, "sensor_yaw": 2, "order": "rotations (w,x,y,z per joint), root_delta (forward, left, up; m), yaw_delta (rad), root_height (m), contacts (left, right foot on the ground: 0 or 1), sensor_yaw (cos, sin of the sensor's forward axis' yaw relative to the body heading)"},
         "imu_features": {"names": config.features.names, "rate_hz": FRAME_RATE, **asdict(config.features)},
         "sensor": {
             "placement": asdict(config.placement),
             "native_rate_hz": config.native_rate,
             "training_noise": config.noise,
-            "training_noise_parameters": asdict(NoiseModel.level(config.noise)),
+            "training_noise_parameters": asdict(NoiseModel.level(config.noise, misalign_deg=config.misalign_deg)),
         },
         "joint_map": {"scheme": joint_map_scheme, "parts": joint_map_parts},
         "segmentation": asdict(config.segmentation),
@@ -312,9 +332,7 @@ def choose_k(model: HierarchicalModel, validation: list[Take], frames: int) -> d
         alpha = np.full(model.num_states, 1.0 / model.num_states)
         start = max(0, (len(take.y) - per_take) // 2)
         for t in range(start, min(len(take.y), start + per_take)):
-            z = (((templates - take.y[t]) / sigma) ** 2).sum(axis=1)
-            alpha = (forward_step(model, plan, alpha) if t > start else alpha) * np.exp(-0.5 * (z - z.min()))
-            alpha /= alpha.sum()
+            alpha, _ = emission_update(forward_step(model, plan, alpha) if t > start else alpha, templates, take.y[t], sigma)
             truth = take.x[t, :n_rot].reshape(-1, 4)  # angle error is sign-free: no alignment needed
             for k in K_GRID:
                 estimate = interpolated_pose(model, alpha, k)
@@ -366,8 +384,8 @@ def train(paths: list[str], config: TrainConfig = TrainConfig(), command: str = 
                 "command": command,
                 "gaitcast_version": __version__,
                 "python": platform.python_version(),
-                "train_files": [{"file": os.path.basename(p), "sha256": _file_sha256(p)} for p in train_paths],
-                "validation_files": [{"file": os.path.basename(p), "sha256": _file_sha256(p)} for p in val_paths],
+                "train_files": [{"file": os.path.basename(p), "sha256": file_sha256(p)} for p in train_paths],
+                "validation_files": [{"file": os.path.basename(p), "sha256": file_sha256(p)} for p in val_paths],
                 "holdout": config.holdout,
                 "seed": config.seed,
             },

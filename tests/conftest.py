@@ -121,6 +121,15 @@ def fixtures() -> Path:
 
 
 @pytest.fixture(scope="session")
+def small_model(fixtures):
+    """(model, summary) trained on the bundled walk and the run fixture (no validation)."""
+    from gaitcast.models.samples import resolve_bvh
+    from gaitcast.models.training import TrainConfig, train
+
+    return train([resolve_bvh("sample:walk"), str(fixtures / "bandai_run.bvh")], TrainConfig(holdout=0.0), show_progress=False)
+
+
+@pytest.fixture(scope="session")
 def project_root() -> Path:
     return ROOT
 

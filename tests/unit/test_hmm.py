@@ -1,5 +1,6 @@
 """The hierarchical HMM: Gaussian conditioning, transitions, forward pass, model files."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -17,14 +18,6 @@ from gaitcast.models.hmm import (
     transition_matrix,
 )
 from gaitcast.models.model_file import load_model, save_model
-from gaitcast.models.samples import resolve_bvh
-from gaitcast.models.training import TrainConfig, train
-
-
-@pytest.fixture(scope="module")
-def small_model(tmp_path_factory, fixtures):
-    model, summary = train([resolve_bvh("sample:walk"), str(fixtures / "bandai_run.bvh")], TrainConfig(holdout=0.0), show_progress=False)
-    return model, summary
 
 
 def test_conditional_gaussian_matches_the_direct_formula():
@@ -55,7 +48,7 @@ def test_trained_model_has_walk_and_run_phases_and_the_licence(small_model):
 @pytest.mark.parametrize("transitions", [Transitions(), Transitions(0.2, 0.7, 0.1, 0.9, 0.05, 0.05), Transitions(0.5, 0.5, 0.0, 1.0, 0.0, 0.0)])
 def test_transition_rows_sum_to_one_and_the_fast_step_equals_the_matrix(small_model, transitions):
     model, _ = small_model
-    model.transitions = transitions
+    model = dataclasses.replace(model, transitions=transitions)
     A = transition_matrix(model)
     np.testing.assert_allclose(np.asarray(A.sum(axis=1)).ravel(), 1.0, atol=1e-12)
     alpha = np.random.default_rng(3).random(model.num_states)
@@ -63,11 +56,10 @@ def test_transition_rows_sum_to_one_and_the_fast_step_equals_the_matrix(small_mo
 
 
 def test_forward_log_likelihood_equals_the_direct_recursion(small_model):
-    model, _ = small_model
-    model.transitions = Transitions()
-    y = model.arrays["state_y"][:12].astype(np.float64) + 0.1
-    A = transition_matrix(model).toarray()
+    model = dataclasses.replace(small_model[0], transitions=Transitions())
     mu, sigma = model.arrays["state_y"].astype(np.float64), model.arrays["emission_sigma"].astype(np.float64)
+    y = mu[:12] + 0.1 * sigma  # near the templates: the direct recursion must not underflow
+    A = transition_matrix(model).toarray()
     b = np.exp(-0.5 * (((mu[None] - y[:, None]) / sigma) ** 2).sum(-1)) / np.prod(sigma * np.sqrt(2 * np.pi))
     alpha = np.full(model.num_states, 1 / model.num_states) * b[0]
     for t in range(1, len(y)):

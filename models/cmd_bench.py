@@ -1,0 +1,155 @@
+"""``gaitcast bench``: how fast the runtime is, by model size (the paper's Table 2).
+
+    gaitcast bench            # a table beside the paper's figures
+    gaitcast bench --json     # one JSON object
+
+Models of 500 to 10,000 training frames are trained here from real takes
+(walking; walking and running; then turns and standing takes too, where the
+paper's table has jumps and hops, which the Bandai set lacks), the 100,000- and
+1,000,000-frame models are the bundled default model and ten copies of it.
+Per-frame latency is one :meth:`Reconstructor.step` with the default
+configuration (forward pass, top-K interpolation with regression, root motion
+and forward kinematics; foot clean-up and blending are off by default) on one
+core, over the IMU features of a real walking take. Warm-up is measured in a
+fresh process from start to a warmed reconstructor (imports, model load,
+kernel compilation from an empty numba cache: cold; loading that cache: cached).
+``rss_mb`` is the peak resident memory of the benchmark.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from gaitcast.errors import DataError
+from gaitcast.models.hmm import HierarchicalModel
+from gaitcast.models.progress import progress
+from gaitcast.models.runtime import Reconstructor, RuntimeConfig
+from gaitcast.models.samples import resolve_model
+
+# frames -> (motion set, seconds) from method.md section 9, Table 2 (i7-6700).
+PAPER = {500: ("W", 0.025), 1000: ("W", 0.039), 2000: ("W", 0.073), 4000: ("W", 0.124), 5000: ("W-R", 0.292), 10000: ("W-R-J-H", 0.758)}
+SMALL = (500, 1000, 2000, 4000, 5000, 10000)
+LARGE = (100_000, 1_000_000)
+_PATTERNS = {"W": ("_walk_",), "W-R": ("_walk_", "_run_"), "W-R-J-H": ("_walk_", "_run_", "_walk-turn-", "-hands_")}
+
+_WARMUP_CHILD = """
+import sys, time
+t = time.perf_counter()
+from gaitcast.models.hmm import HierarchicalModel
+from gaitcast.models.runtime import Reconstructor
+Reconstructor(HierarchicalModel.load(sys.argv[1])).warm_up()
+print(time.perf_counter() - t)
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gaitcast bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", default=os.environ.get("GAITCAST_DATA", os.path.join("..", "shared", "data")), help="motion-capture folder with bandai-namco-2/ (default $GAITCAST_DATA or ../shared/data)")
+    p.add_argument("--frames", type=int, default=600, help="frames timed per model (default 600)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    return p
+
+
+def small_model(files: list[str], frames: int, base: HierarchicalModel) -> HierarchicalModel:
+    """A model trained on the first takes of ``files`` adding up to ``frames``."""
+    from gaitcast.models.training import TrainConfig, build_model, prepare_take
+
+    takes, total, skeleton = [], 0, None
+    per_file = max(60, frames // max(1, len(files)))
+    for i, path in enumerate(files):
+        take, skeleton = prepare_take(path, i, TrainConfig())
+        take.y, take.x, take.shape = take.y[:per_file], take.x[:per_file], take.shape[:per_file]
+        take.segments = [s for s in take.segments if s.stop <= per_file]
+        takes.append(take)
+        total += len(take.y)
+        if total >= frames:
+            break
+    model = build_model(takes, skeleton, TrainConfig(), base.transitions)
+    model.arrays["emission_sigma"] = base.arrays["emission_sigma"]
+    model.meta["k_segments"] = base.meta["k_segments"]
+    model.meta["validation"] = base.meta.get("validation", {})  # the same emission widths at runtime
+    model.meta["summary"] = {"frames": total}
+    return model
+
+
+def time_steps(model: HierarchicalModel, y: np.ndarray) -> np.ndarray:
+    """Seconds per :meth:`Reconstructor.step` over ``y`` (F, D), after warm-up."""
+    rec = Reconstructor(model, RuntimeConfig())
+    rec.warm_up()
+    out = np.empty(len(y))
+    for t in range(len(y)):
+        start = time.perf_counter()
+        rec.step(y[t])
+        out[t] = time.perf_counter() - start
+    return out
+
+
+def warmup_seconds(model_path: str) -> dict:
+    """Kernel warm-up in fresh processes: an empty numba cache, then that cache."""
+    with tempfile.TemporaryDirectory(prefix="gaitcast-numba-") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        run = lambda: float(subprocess.run([sys.executable, "-c", _WARMUP_CHILD, model_path], env=env, check=True, capture_output=True, text=True).stdout.split()[-1])  # noqa: E731
+        cold = run()
+        return {"cold": round(cold, 2), "cached": round(run(), 2)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    bvh_dir = os.path.join(args.data, "bandai-namco-2", "bvh")
+    files = sorted(glob.glob(os.path.join(bvh_dir, "*.bvh")))
+    if not files:
+        raise DataError(f"{bvh_dir}: no BVH takes (the small models are trained from them; set --data or GAITCAST_DATA)")
+    default_path = resolve_model("default")
+    base = HierarchicalModel.load(default_path)
+    from gaitcast.models.training import TrainConfig, prepare_take
+
+    probe, _ = prepare_take([f for f in files if "_walk_normal_" in f][0], 0, TrainConfig())
+    y = np.tile(probe.y, (int(np.ceil(args.frames / len(probe.y))), 1))[: args.frames]
+    rows = []
+    sizes = [("small", n) for n in SMALL] + [("large", n) for n in LARGE]
+    for kind, n in progress(sizes, desc="benchmarking", unit="model", enabled=not args.json and sys.stderr.isatty()):
+        if kind == "small":
+            pool = [f for f in files if any(p in os.path.basename(f) for p in _PATTERNS[PAPER[n][0]])]
+            # Round-robin over the motion kinds, so W-R-J-H really holds all of them.
+            groups = [[f for f in pool if p in os.path.basename(f)] for p in _PATTERNS[PAPER[n][0]]]
+            ordered = [f for tup in zip(*groups) for f in tup]
+            model = small_model(ordered, n, base)
+        else:
+            copies = max(1, int(np.ceil(n / base.meta["summary"]["frames"])))
+            model = base.tiled(copies) if copies > 1 else base
+        seconds = time_steps(model, y)
+        row = {
+            "frames": int(model.meta.get("summary", {}).get("frames", n)),
+            "nominal_frames": n,
+            "states": model.num_states,
+            "segments": int(len(model.arrays["segment_start"])),
+            "p50_us": round(float(np.percentile(seconds, 50)) * 1e6, 1),
+            "p99_us": round(float(np.percentile(seconds, 99)) * 1e6, 1),
+        }
+        if n in PAPER:
+            row["paper_s"] = PAPER[n][1]
+            row["paper_motions"] = PAPER[n][0]
+        rows.append(row)
+        del model
+    report = {"inference": rows, "warmup_s": warmup_seconds(default_path), "rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1), "frames_timed": args.frames}
+    if args.json:
+        json.dump(report, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    print(f"{'frames':>9}{'states':>9}{'segments':>9}{'p50 us':>10}{'p99 us':>10}   paper (i7-6700, per pose)")
+    for r in rows:
+        paper = f"{r['paper_s'] * 1e6:>9.0f} us ({r['paper_motions']})" if "paper_s" in r else ""
+        print(f"{r['frames']:>9}{r['states']:>9}{r['segments']:>9}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}   {paper}")
+    w = report["warmup_s"]
+    print(f"kernel warm-up: {w['cold']} s with an empty numba cache, {w['cached']} s cached; peak RSS {report['rss_mb']} MB")
+    return 0

@@ -1,0 +1,465 @@
+"""Evaluation of a model on BVH takes, with baselines on the same frames.
+
+For every take: the shin IMU is synthesised exactly as the emulator would stream
+it (the model's sensor placement, the native rate, the chosen noise level and
+misalignment, decimation to 30 Hz), the :class:`~gaitcast.models.runtime.Reconstructor`
+runs frame by frame, and its output is scored against the take's own poses. The
+reconstructed root is anchored to the take's at frame 0 (position and heading) and
+then integrated from the predicted root deltas, as a user re-anchors once.
+
+Metrics (every one over the body's joints; joints above the hips, which the
+features fold into the hips, are left out, and so are the hips themselves from
+the position errors, where their error is zero by construction). Both poses are put through the same
+forward kinematics, the take's own skeleton:
+
+- ``mpjpe_cm``: mean per-joint position error, global root position removed;
+- ``mpjpe_heading_cm``: the same in each pose's own heading frame (heading drift removed);
+- ``angle_deg``: mean angle between the global joint rotations;
+- ``jitter``: mean jerk of the root-relative joint positions, m/s^3 (the take's own
+  is ``jitter_truth``);
+- ``root_speed_error``: mean absolute error of the horizontal root speed, m/s;
+- ``phase_agreement``: share of the frames with a gait phase in the take's own
+  segmentation where the most probable phase is that phase;
+- ``confidence``: mean per-frame confidence; ``frames``.
+
+``by_group`` splits ``mpjpe_cm`` by joint group (legs, spine and head, arms,
+hands). Baselines (same frames, same metrics, same pipeline from pose features to
+joints, without blending or foot clean-up):
+
+- ``nearest_neighbour``: the training frame whose last-W IMU window (scaled by
+  the model's emission widths) is nearest;
+- ``knn_blend``: the K nearest such frames, weighted by inverse distance;
+- ``mean_pose``: the training set's mean pose, walking at its mean speed.
+
+The baselines' database is the model's own training takes (found by name and
+checked by hash), W and K chosen on the model's validation takes.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from gaitcast.errors import DataError, ModelError
+from gaitcast.models import quat
+from gaitcast.models.bvh import read_bvh
+from gaitcast.models.contacts import ContactThresholds
+from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_features, pose_features, stream_yaw
+from gaitcast.models.hmm import HierarchicalModel
+from gaitcast.models.joint_map import detect_joint_map
+from gaitcast.models.progress import progress
+from gaitcast.models.runtime import PoseColumns, Reconstructor, RootMotion, RuntimeConfig, phase_names
+from gaitcast.models.segmentation import PHASES, SegmentationConfig, segment_motion
+from gaitcast.models.skeleton import Skeleton
+from gaitcast.models.training import file_sha256, pose_columns
+from gaitcast.models.virtual_imu import NoiseModel, SensorPlacement, synthesize_imu
+
+DEFAULT_LABEL = r"^(.*?)_?\d*$"
+"""The file name (without extension) up to a trailing number."""
+GROUPS = ("legs", "spine_head", "arms", "hands")
+BASELINES = ("nearest_neighbour", "knn_blend", "mean_pose")
+W_GRID = (1, 4, 8, 15)
+K_GRID = (4, 8, 16)
+
+
+@dataclass
+class TakeData:
+    """One take prepared for scoring (30 Hz)."""
+
+    path: str
+    label: str
+    y: np.ndarray  # (F, D) IMU features
+    yaw: np.ndarray  # (F,) the sensor's yaw, radians
+    x: np.ndarray  # (F, X) pose features (model layout, rotations on the model's hemispheres)
+    skeleton: Skeleton
+    translations: np.ndarray  # (F, J, 3) the take's local translations
+    truth_rot: np.ndarray  # (F, J, 4) global rotations
+    truth_pos: np.ndarray  # (F, J, 3) global positions
+    heading: np.ndarray  # (F,)
+    phase_names: list = field(default_factory=list)  # per frame: "behaviour/phase" or None
+
+
+@dataclass
+class Prediction:
+    """A method's output for one take."""
+
+    rotations: np.ndarray  # (F, J, 4) local, hips heading-free
+    root: np.ndarray  # (F, 3) world hips position
+    heading: np.ndarray  # (F,)
+    phases: list | None = None  # per frame "behaviour/phase"
+    confidence: np.ndarray | None = None  # (F,)
+    posterior: np.ndarray | None = None  # (F, P)
+
+
+def label_of(path: str, pattern: str = DEFAULT_LABEL) -> str:
+    """The behaviour label of a file: the first group of ``pattern`` matched
+    against its name without extension (the whole name if it does not match)."""
+    stem = os.path.splitext(os.path.basename(path))[0]
+    m = re.search(pattern, stem)
+    return m.group(1) if m and m.groups() and m.group(1) else stem
+
+
+def joint_groups(model: HierarchicalModel) -> dict[str, np.ndarray]:
+    """Joint indices of each group in :data:`GROUPS` (from the joint map)."""
+    names = list(model.meta["skeleton"]["names"])
+    parents = model.arrays["skeleton_parents"]
+    joint = model.joint_index
+
+    def subtree(root: int) -> set[int]:
+        out = {root}
+        for j in range(root + 1, len(names)):
+            if parents[j] in out:
+                out.add(j)
+        return out
+
+    hips = joint("hips")
+    body = subtree(hips)
+    legs = subtree(joint("left_upper_leg")) | subtree(joint("right_upper_leg"))
+    hands = subtree(joint("left_hand")) | subtree(joint("right_hand"))
+    arms = set()
+    for side in ("left", "right"):
+        upper = joint(f"{side}_upper_arm")
+        arms |= subtree(int(parents[upper]) if parents[upper] > hips else upper)
+    arms -= hands
+    spine = body - legs - hands - arms
+    return {g: np.array(sorted(s), dtype=np.int64) for g, s in zip(GROUPS, (legs, spine, arms, hands))}
+
+
+def find_training_files(model: HierarchicalModel, search_dirs: list[str], which: str = "train_files") -> list[str]:
+    """The model's training (or validation) takes on this machine, by name and hash.
+
+    Raises
+    ------
+    DataError
+        A take is missing from every directory or its content differs.
+    """
+    found = []
+    for entry in model.meta.get("provenance", {}).get(which, []):
+        candidates = [os.path.join(d, entry["file"]) for d in search_dirs if os.path.isfile(os.path.join(d, entry["file"]))]
+        if not candidates:
+            raise DataError(f"{entry['file']}: one of the model's {which.replace('_', ' ')} is not in {', '.join(search_dirs) or 'any directory'} (the baselines need them: pass --train-dir, or --no-baselines)")
+        if file_sha256(candidates[0]) != entry["sha256"]:
+            raise DataError(f"{candidates[0]}: differs from the file the model was trained on (sha256 mismatch)")
+        found.append(candidates[0])
+    return found
+
+
+def _model_layout(model: HierarchicalModel, pf, feet_down: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Pose features of a take in the model's layout and hemispheres, (F, X)."""
+    x = pose_columns(pf, feet_down, yaw)
+    pf_meta = model.meta["pose_features"]
+    x = x[:, : sum(v for k, v in pf_meta.items() if k != "order")]  # older models store fewer columns
+    ref = model.arrays["rotation_reference"].astype(np.float64)
+    n, n_rot = len(x), ref.size
+    x[:, :n_rot] = quat.align_hemisphere(x[:, :n_rot].reshape(n, -1, 4), ref).reshape(n, n_rot)
+    return x
+
+
+def prepare(model: HierarchicalModel, path: str, *, label: str, frame_time: float | None, noise: str, misalign: float, seed: int) -> TakeData:
+    """Synthesise the IMU of one take as the emulator would and keep its truth."""
+    motion = read_bvh(path, frame_time=frame_time)
+    if list(motion.skeleton.names) != list(model.meta["skeleton"]["names"]):
+        raise DataError(f"{path}: its skeleton is not the model's ({len(motion.skeleton.names)} joints vs {len(model.meta['skeleton']['names'])})")
+    jm = detect_joint_map(motion.skeleton, motion.source)
+    pf = pose_features(motion, jm)
+    n = len(pf.heading)
+    sensor = model.meta["sensor"]
+    placement = SensorPlacement(**{k: tuple(v) if isinstance(v, list) else v for k, v in sensor["placement"].items()})
+    features = ImuFeatureConfig(gravity_direction=bool(model.meta["imu_features"].get("gravity_direction", False)))
+    stream = synthesize_imu(motion, joint_map=jm, placement=placement, noise=NoiseModel.level(noise, misalign_deg=misalign, seed=seed), rate=float(sensor["native_rate_hz"]))
+    _, y = imu_features(stream, features, n_frames=n)
+    seg = segment_motion(motion, jm, segmentation_config(model))
+    yaw = stream_yaw(stream, n)
+    behaviours, phase_idx = seg.phase_per_frame()
+    names = [f"{b}/{PHASES[b][p]}" if b not in (None, "stand") else None for b, p in zip(behaviours, phase_idx)]
+    names = (names + [None] * n)[:n]
+    motion30 = motion.resample(FRAME_RATE)
+    rot_g, pos_g = motion30.forward_kinematics()
+    return TakeData(path, label, y, yaw, _model_layout(model, pf, seg.feet_down(n), yaw), motion30.skeleton, motion30.translations[:n], rot_g[:n], pos_g[:n], pf.heading[:n], names)
+
+
+def segmentation_config(model: HierarchicalModel) -> SegmentationConfig:
+    """The segmentation settings the model was trained with (defaults if it does not say)."""
+    stored = dict(model.meta.get("segmentation") or {})
+    contacts = ContactThresholds(**stored.pop("contacts", {}))
+    return SegmentationConfig(contacts=contacts, **stored)
+
+
+def run_model(model: HierarchicalModel, take: TakeData, config: RuntimeConfig) -> Prediction:
+    """The reconstructor over one take, anchored to the take's first frame."""
+    rec = Reconstructor(model, config)
+    hips = rec.hips
+    rec.reset(take.truth_pos[0, hips], float(take.heading[0]))
+    n = len(take.y)
+    rot = np.empty((n, rec.num_joints, 4))
+    root, heading, conf = np.empty((n, 3)), np.empty(n), np.empty(n)
+    post = np.empty((n, len(rec.phases)))
+    phases, names = [], rec.phases
+    for t in range(n):
+        pose = rec.step(take.y[t], take.yaw[t])
+        rot[t], root[t], heading[t], conf[t], post[t] = pose.rotations, pose.root_position, pose.heading, pose.confidence, pose.phase_posterior
+        phases.append(names[pose.phase])
+    return Prediction(rot, root, heading, phases, conf, post)
+
+
+def integrate(x: np.ndarray, columns: PoseColumns, start: np.ndarray, heading0: float, yaw: np.ndarray, config: RuntimeConfig) -> Prediction:
+    """A pose-feature sequence (F, X) to local rotations and a root integrated as
+    the runtime integrates it (:class:`RootMotion`, the sensor's yaw ``yaw`` (F,))."""
+    n = len(x)
+    rot = quat.normalize(x[:, : columns.root_delta].reshape(n, -1, 4))
+    motion = RootMotion(columns, config.heading_gain)
+    motion.reset(start, heading0)
+    root, heading = np.empty((n, 3)), np.empty(n)
+    for t in range(n):
+        motion.step(x[t], yaw[t])
+        root[t], heading[t] = motion.position, motion.heading
+    return Prediction(rot, root, heading)
+
+
+def _global(take: TakeData, pred: Prediction, hips: int) -> tuple[np.ndarray, np.ndarray]:
+    """Forward kinematics of a prediction with the take's skeleton."""
+    sk = take.skeleton
+    local = pred.rotations.copy()
+    heading_q = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), pred.heading)
+    local[:, hips] = quat.multiply(heading_q, local[:, hips])
+    trans = take.translations.copy()
+    trans[:, hips] = pred.root
+    folded = sk.ancestors(hips)
+    local[:, folded] = quat.IDENTITY
+    trans[:, folded] = 0.0
+    return sk.forward_kinematics(local, trans)
+
+
+def score(take: TakeData, pred: Prediction, groups: dict[str, np.ndarray], hips: int) -> dict:
+    """Per-frame sums of every metric for one take (see the module docstring)."""
+    rot_g, pos_g = _global(take, pred, hips)
+    joints = np.concatenate(list(groups.values()))
+    body = joints[joints != hips]  # positions: the hips' root-relative error is zero by construction
+    rel_p = pos_g[:, body] - pos_g[:, hips : hips + 1]
+    rel_t = take.truth_pos[:, body] - take.truth_pos[:, hips : hips + 1]
+    err = np.linalg.norm(rel_p - rel_t, axis=2)  # (F, Jb) metres
+    up = np.array([0.0, 1.0, 0.0])
+    unturn_p = quat.from_axis_angle(up, -pred.heading)[:, None]
+    unturn_t = quat.from_axis_angle(up, -take.heading)[:, None]
+    err_h = np.linalg.norm(quat.rotate(unturn_p, rel_p) - quat.rotate(unturn_t, rel_t), axis=2)
+    dot = np.abs(np.sum(rot_g[:, joints] * take.truth_rot[:, joints], axis=2)).clip(0.0, 1.0)
+    angle = np.degrees(2 * np.arccos(dot))
+    n = len(err)
+    jerk = lambda p: np.linalg.norm(np.diff(p, n=3, axis=0), axis=2).mean(axis=1) * FRAME_RATE**3 if n > 3 else np.zeros(0)  # noqa: E731
+    speed = lambda r: np.linalg.norm(np.diff(r[:, [0, 2]], axis=0), axis=1) * FRAME_RATE  # noqa: E731
+    col = {int(j): i for i, j in enumerate(body)}
+    sums = {
+        "frames": n,
+        "mpjpe_cm": 100 * err.mean(axis=1).sum(),
+        "mpjpe_heading_cm": 100 * err_h.mean(axis=1).sum(),
+        "angle_deg": angle.mean(axis=1).sum(),
+        "jitter": (jerk(rel_p).sum(), max(n - 3, 0)),
+        "jitter_truth": (jerk(rel_t).sum(), max(n - 3, 0)),
+        "root_speed_error": (np.abs(speed(pred.root) - speed(take.truth_pos[:, hips])).sum(), max(n - 1, 0)),
+        "by_group": {g: 100 * err[:, [col[int(j)] for j in idx if int(j) in col]].mean(axis=1).sum() for g, idx in groups.items()},
+    }
+    if pred.phases is not None:
+        gait = [(a, b) for a, b in zip(take.phase_names, pred.phases) if a is not None]
+        sums["phase_agreement"] = (sum(a == b for a, b in gait), len(gait))
+    if pred.confidence is not None:
+        sums["confidence"] = float(pred.confidence.sum())
+    return sums
+
+
+def _merge(parts: list[dict]) -> dict:
+    """Means over frames of per-take sums."""
+    frames = sum(p["frames"] for p in parts)
+    out: dict = {"frames": frames}
+    if not frames:
+        return out
+    for key in ("mpjpe_cm", "mpjpe_heading_cm", "angle_deg", "confidence"):
+        if all(key in p for p in parts):
+            out[key] = round(sum(p[key] for p in parts) / frames, 3)
+    for key in ("jitter", "jitter_truth", "root_speed_error", "phase_agreement"):
+        if all(key in p for p in parts):
+            num, den = sum(p[key][0] for p in parts), sum(p[key][1] for p in parts)
+            out[key] = round(num / den, 4) if den else None
+    out["by_group"] = {g: round(sum(p["by_group"][g] for p in parts) / frames, 3) for g in parts[0]["by_group"]}
+    return out
+
+
+class WindowIndex:
+    """Training frames searchable by their last-W IMU window (the baselines).
+
+    Parameters
+    ----------
+    takes : list of TakeData
+    window : int
+    scale : ndarray, shape (D,)
+        Feature scales (the model's emission widths).
+    """
+
+    def __init__(self, takes: list[TakeData], window: int, scale: np.ndarray) -> None:
+        self.window, self.scale = window, scale
+        self.keys = np.concatenate([windows(t.y, window, scale) for t in takes]).astype(np.float32)
+        self.x = np.concatenate([t.x for t in takes])
+        self._norms = np.sum(self.keys.astype(np.float64) ** 2, axis=1).astype(np.float32)
+
+    def nearest(self, y: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Indices (F, k) of the k nearest training frames, nearest first, and
+        their distances (F, k), by chunked brute force (BLAS)."""
+        q = windows(y, self.window, self.scale).astype(np.float32)
+        idx = np.empty((len(q), k), dtype=np.int64)
+        dist = np.empty((len(q), k))
+        for a in range(0, len(q), 256):
+            chunk = q[a : a + 256]
+            d2 = self._norms[None, :] - 2.0 * (chunk @ self.keys.T) + np.sum(chunk**2, axis=1)[:, None]
+            part = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < d2.shape[1] else np.tile(np.arange(d2.shape[1]), (len(chunk), 1))
+            pd = np.take_along_axis(d2, part, axis=1)
+            order = np.argsort(pd, axis=1)
+            idx[a : a + len(chunk)] = np.take_along_axis(part, order, axis=1)
+            dist[a : a + len(chunk)] = np.sqrt(np.maximum(np.take_along_axis(pd, order, axis=1), 0.0))
+        return idx, dist
+
+
+def windows(y: np.ndarray, w: int, scale: np.ndarray) -> np.ndarray:
+    """Each frame's last ``w`` feature vectors, scaled and flattened, (F, w D);
+    frames before the first repeat it."""
+    n = len(y)
+    padded = np.concatenate((np.repeat(y[:1], w - 1, axis=0), y)) / scale
+    return np.stack([padded[i : i + n] for i in range(w)], axis=1).reshape(n, -1)
+
+
+def knn_features(index: WindowIndex, y: np.ndarray, k: int, n_rot: int) -> np.ndarray:
+    """Inverse-distance weighted mean of the K nearest training frames' pose
+    features, (F, X); rotations share the model's hemispheres, renormalised."""
+    idx, dist = index.nearest(y, k)
+    w = 1.0 / (dist + 1e-6)
+    w /= w.sum(axis=1, keepdims=True)
+    x = np.einsum("fk,fkx->fx", w, index.x[idx])
+    n = len(x)
+    x[:, :n_rot] = quat.normalize(x[:, :n_rot].reshape(n, -1, 4)).reshape(n, n_rot)
+    return x
+
+
+def mean_features(train: list[TakeData], n_rot: int) -> np.ndarray:
+    """The training set's mean pose features (X,): rotations averaged on their
+    shared hemispheres and renormalised, mean root motion."""
+    x = np.concatenate([t.x for t in train]).mean(axis=0)
+    x[:n_rot] = quat.normalize(x[:n_rot].reshape(-1, 4)).ravel()
+    return x
+
+
+@dataclass
+class EvalConfig:
+    """What :func:`evaluate` does.
+
+    Attributes
+    ----------
+    label : str
+        Regular expression whose first group names a file's behaviour.
+    frame_time : float or None
+        Override of the BVH files' frame time, seconds.
+    noise : str
+        Sensor noise level of the evaluated takes (none, low, high).
+    misalign : float
+        Mounting misalignment, degrees.
+    runtime : RuntimeConfig
+    baselines : bool
+    train_dirs : list of str
+        Where to look for the model's training and validation takes (baselines).
+    """
+
+    label: str = DEFAULT_LABEL
+    frame_time: float | None = None
+    noise: str = "low"
+    misalign: float = 0.0
+    runtime: RuntimeConfig = RuntimeConfig()
+    baselines: bool = True
+    train_dirs: list = field(default_factory=list)
+
+
+def _prepare_all(model: HierarchicalModel, paths: list[str], config: EvalConfig, desc: str, seed0: int, noise: str, misalign: float, show: bool) -> list[TakeData]:
+    return [
+        prepare(model, p, label=label_of(p, config.label), frame_time=config.frame_time, noise=noise, misalign=misalign, seed=seed0 + i)
+        for i, p in enumerate(progress(paths, desc=desc, unit="take", enabled=show))
+    ]
+
+
+def _report(parts: list[tuple[str, dict]]) -> dict:
+    labels = sorted({label for label, _ in parts})
+    return {"overall": _merge([p for _, p in parts]), "by_label": {lab: _merge([p for l2, p in parts if l2 == lab]) for lab in labels}}
+
+
+def _choose_baselines(train: list[TakeData], val: list[TakeData], groups: dict, hips: int, columns: PoseColumns, scale: np.ndarray, runtime: RuntimeConfig) -> dict:
+    """W for the nearest neighbour, (W, K) for the blend, by mpjpe_cm on validation takes."""
+    n_rot = columns.root_delta
+    grid = []
+    for w in W_GRID:
+        index = WindowIndex(train, w, scale)
+        for k in (1,) + K_GRID:
+            parts = [score(t, integrate(knn_features(index, t.y, k, n_rot) if k > 1 else index.x[index.nearest(t.y, 1)[0][:, 0]], columns, t.truth_pos[0, hips], float(t.heading[0]), t.yaw, runtime), groups, hips) for t in val]
+            grid.append({"window": w, "k": k, "mpjpe_cm": _merge(parts)["mpjpe_cm"]})
+    nn = min((g for g in grid if g["k"] == 1), key=lambda g: g["mpjpe_cm"])
+    blend = min((g for g in grid if g["k"] > 1), key=lambda g: g["mpjpe_cm"])
+    return {"grid": grid, "nearest_neighbour": nn, "knn_blend": blend}
+
+
+def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = EvalConfig(), model_name: str = "", show_progress: bool = False, plot_dir: str | None = None) -> dict:
+    """Score the model (and the baselines) on ``paths``; the JSON-shaped report."""
+    if not paths:
+        raise DataError("no takes to evaluate")
+    groups = joint_groups(model)
+    names = list(model.meta["skeleton"]["names"])
+    hips = model.joint_index("hips")
+    columns = PoseColumns.of(model)
+    n_rot = columns.root_delta
+    takes = _prepare_all(model, paths, config, "preparing takes", 10_000, config.noise, config.misalign, show_progress)
+    parts, predictions = [], {}
+    for take in progress(takes, desc="reconstructing", unit="take", enabled=show_progress):
+        pred = run_model(model, take, config.runtime)
+        predictions[take.path] = pred
+        parts.append((take.label, score(take, pred, groups, hips)))
+    report = {"model": model_name, "sha256": model.sha256, "frames": sum(len(t.y) for t in takes), **_report(parts)}
+    report["settings"] = {"noise": config.noise, "misalign_deg": config.misalign, "runtime": asdict(config.runtime)}
+    if config.baselines:
+        dirs = config.train_dirs or sorted({os.path.dirname(os.path.abspath(p)) for p in paths})
+        train_paths = find_training_files(model, dirs, "train_files")
+        val_paths = find_training_files(model, dirs, "validation_files")
+        if not train_paths or not val_paths:
+            raise ModelError("the model records no training or validation takes: the baselines cannot be built (--no-baselines)")
+        # The database as the model's training saw it (noise level, mount variety).
+        noise = model.meta["sensor"].get("training_noise", "low")
+        misalign = float(model.meta["sensor"].get("training_noise_parameters", {}).get("misalign_deg", 0.0))
+        train = _prepare_all(model, train_paths, config, "baseline database", 0, noise, misalign, show_progress)
+        val = _prepare_all(model, val_paths, config, "baseline validation", 20_000, noise, misalign, show_progress)
+        scale = model.arrays["emission_sigma"].astype(np.float64)
+        chosen = _choose_baselines(train, val, groups, hips, columns, scale, config.runtime)
+        mean_x = mean_features(train, n_rot)
+        baselines = {}
+        for name in BASELINES:
+            bparts = []
+            if name != "mean_pose":
+                w, k = chosen[name]["window"], chosen[name]["k"]
+                index = WindowIndex(train, w, scale)
+            for take in takes:
+                if name == "mean_pose":
+                    x = np.repeat(mean_x[None], len(take.y), axis=0)
+                elif k == 1:
+                    x = index.x[index.nearest(take.y, 1)[0][:, 0]]
+                else:
+                    x = knn_features(index, take.y, k, n_rot)
+                bparts.append((take.label, score(take, integrate(x, columns, take.truth_pos[0, hips], float(take.heading[0]), take.yaw, config.runtime), groups, hips)))
+            baselines[name] = _report(bparts)
+        report["baselines"] = baselines
+        report["baseline_choice"] = {"nearest_neighbour": chosen["nearest_neighbour"], "knn_blend": chosen["knn_blend"], "chosen_on": f"{len(val)} validation takes of the model"}
+    if plot_dir:
+        from gaitcast.models.plots import plot_evaluation
+
+        os.makedirs(plot_dir, exist_ok=True)
+        first = {}
+        for take in takes:
+            first.setdefault(take.label, take)
+        for label, take in first.items():
+            pred = predictions[take.path]
+            rot_g, pos_g = _global(take, pred, hips)
+            plot_evaluation(os.path.join(plot_dir, f"{re.sub(r'[^A-Za-z0-9_.-]+', '_', label)}.png"), take, pred, pos_g, names, phase_names(model), hips)
+    return report

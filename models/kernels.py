@@ -1,0 +1,387 @@
+"""Numba kernels of the runtime forward pass (method.md sections 7 and 8).
+
+Hand-written because they are the hot path: one call per 30 Hz frame over every
+state of the model. They see only flat contiguous arrays and write into buffers
+the caller allocated once (:class:`gaitcast.models.runtime.Reconstructor`); none
+allocates. Each has a pure-numpy reference in :mod:`gaitcast.models.hmm` or below
+(``*_reference``) that the tests compare it with on random models.
+
+- :func:`predict`: the transitions applied to the filtered mass, ``A^T alpha``, in
+  O(S) (the rules of :func:`gaitcast.models.hmm.forward_step`), plus the recovery
+  floor: a share ``floor`` of the mass (in all) spread evenly over the segment
+  starts, so a filter that lost track can always re-enter.
+- :func:`update`: template emissions (Eq. 8-9), multiplication and scaling (Eq. 14);
+  states whose predicted mass is below ``beam`` times the largest are pruned
+  (their emission is not computed and their mass is zero).
+- :func:`summarise`: per segment its mass and most probable state, the K
+  segments with most mass, the phase posterior.
+- :func:`interpolate`: the reactive interpolation of the K segments (Eq. 10-11)
+  with the Gaussian regression from IMU to pose (Eq. 5-7, 13), rotations
+  renormalised.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def predict(
+    alpha: np.ndarray,
+    prev1: np.ndarray,
+    prev2: np.ndarray,
+    last: np.ndarray,
+    last2: np.ndarray,
+    split: np.ndarray,
+    phase_next: np.ndarray,
+    segment_phase: np.ndarray,
+    segment_behaviour: np.ndarray,
+    segment_start: np.ndarray,
+    per_phase: np.ndarray,
+    per_behaviour: np.ndarray,
+    frame_self: float,
+    frame_next: float,
+    frame_skip: float,
+    floor: float,
+    out: np.ndarray,
+    phase_flow: np.ndarray,
+    behaviour_flow: np.ndarray,
+) -> None:
+    """``out = (1 - floor) A^T alpha + floor / G`` at every segment start.
+
+    Parameters
+    ----------
+    alpha : (S,) float64
+        Filtered mass of the previous frame (sums to one).
+    prev1, prev2 : (S,) int64
+        The state one and two frames earlier in the same segment, or -1.
+    last, last2 : (G,) int64
+        Each segment's last state and the one before it (-1 if none).
+    split : (G, 3) float64
+        Shares of a segment's leaving mass: next phase, own start, exit.
+    phase_next : (P,), segment_phase, segment_behaviour, segment_start : (G,)
+    per_phase : (P,), per_behaviour : (B,)
+        Segments per phase and per behaviour.
+    out : (S,) float64
+        Written.
+    phase_flow : (P,), behaviour_flow : (B,) float64
+        Scratch.
+    """
+    s = alpha.shape[0]
+    g_count = last.shape[0]
+    for i in range(s):
+        v = frame_self * alpha[i]
+        p = prev1[i]
+        if p >= 0:
+            v += frame_next * alpha[p]
+        p = prev2[i]
+        if p >= 0:
+            v += frame_skip * alpha[p]
+        out[i] = v
+    phase_flow[:] = 0.0
+    behaviour_flow[:] = 0.0
+    for g in range(g_count):
+        leave = (frame_next + frame_skip) * alpha[last[g]]
+        if last2[g] >= 0:
+            leave += frame_skip * alpha[last2[g]]
+        phase_flow[phase_next[segment_phase[g]]] += leave * split[g, 0]
+        out[segment_start[g]] += leave * split[g, 1]
+        behaviour_flow[segment_behaviour[g]] += leave * split[g, 2]
+    total = 0.0
+    for b in range(behaviour_flow.shape[0]):
+        behaviour_flow[b] = behaviour_flow[b] / max(g_count - per_behaviour[b], 1)
+        total += behaviour_flow[b]
+    for g in range(g_count):
+        ph = segment_phase[g]
+        out[segment_start[g]] += phase_flow[ph] / max(per_phase[ph], 1) + total - behaviour_flow[segment_behaviour[g]]
+    if floor > 0.0:
+        keep = 1.0 - floor
+        for i in range(s):
+            out[i] *= keep
+        share = floor / g_count
+        for g in range(g_count):
+            out[segment_start[g]] += share
+
+
+@njit(cache=True, fastmath=True)
+def update(pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, beam: float, z: np.ndarray, alpha: np.ndarray) -> tuple[float, float, float]:
+    """Template emissions (Eq. 8-9), product with the prediction and scaling (Eq. 14).
+
+    Parameters
+    ----------
+    pred : (S,) float64
+        Predicted mass.
+    templates : (S, D) float32
+        Each state's IMU features.
+    y : (D,) float64
+        This frame's IMU features.
+    inv_sigma : (D,) float64
+        1 / emission standard deviation per feature.
+    beam : float
+        States with ``pred < beam * max(pred)`` are pruned (0: none).
+    z : (S,) float64
+        Written: squared Mahalanobis distance of ``y`` to each kept state (-1 if pruned).
+    alpha : (S,) float64
+        Written: filtered mass, sums to one.
+
+    Returns
+    -------
+    log_scale : float
+        ``log sum_i pred_i exp(-(z_i - zmin) / 2)``; adding ``-0.5 * zmin`` and the
+        Gaussian's normaliser gives the frame's log-likelihood.
+    zmin : float
+        The smallest distance (the shift that keeps ``exp`` in range).
+    zmean : float
+        The posterior mean of ``z`` (how well the frame fits; see confidence).
+    """
+    s, d = templates.shape
+    top = 0.0
+    for i in range(s):
+        if pred[i] > top:
+            top = pred[i]
+    cut = beam * top
+    zmin = 1e300  # finite sentinels: fastmath assumes no infinities
+    for i in range(s):
+        if pred[i] > cut and pred[i] > 0.0:
+            acc = 0.0
+            for k in range(d):
+                r = (y[k] - templates[i, k]) * inv_sigma[k]
+                acc += r * r
+            z[i] = acc
+            if acc < zmin:
+                zmin = acc
+        else:
+            z[i] = -1.0
+    c = 0.0
+    for i in range(s):
+        if z[i] >= 0.0:
+            v = pred[i] * np.exp(-0.5 * (z[i] - zmin))
+            alpha[i] = v
+            c += v
+        else:
+            alpha[i] = 0.0
+    zmean = 0.0
+    if c > 0.0:
+        inv = 1.0 / c
+        for i in range(s):
+            if alpha[i] > 0.0:
+                alpha[i] *= inv
+                zmean += alpha[i] * z[i]
+    return np.log(c), zmin, zmean
+
+
+@njit(cache=True)
+def summarise(
+    alpha: np.ndarray,
+    segment_start: np.ndarray,
+    segment_length: np.ndarray,
+    segment_phase: np.ndarray,
+    segment_mass: np.ndarray,
+    segment_best: np.ndarray,
+    power: float,
+    top: np.ndarray,
+    weights: np.ndarray,
+    candidates: np.ndarray,
+    phase_posterior: np.ndarray,
+) -> None:
+    """Per segment its mass and most probable state; the ``len(top)`` heaviest
+    segments, heaviest first, with their shares of the mass and most probable
+    states; the phase posterior (sums of mass, not a max).
+
+    Parameters
+    ----------
+    alpha : (S,) float64
+    segment_start, segment_length, segment_phase : (G,) int64
+    segment_mass : (G,) float64, segment_best : (G,) int64
+        Written.
+    power : float
+        Each top segment weighs ``mass ** power`` (1: its share of the mass).
+    top : (K,) int64
+        Written: segment indices (ties: the lower index first).
+    weights : (K,) float64, candidates : (K,) int64
+        Written: each top segment's weight (summing to one), its best state.
+    phase_posterior : (P,) float64
+        Written.
+    """
+    g_count = segment_start.shape[0]
+    k = top.shape[0]
+    phase_posterior[:] = 0.0
+    for g in range(g_count):
+        first = segment_start[g]
+        best = first
+        m = 0.0
+        for i in range(first, first + segment_length[g]):
+            m += alpha[i]
+            if alpha[i] > alpha[best]:
+                best = i
+        segment_mass[g] = m
+        segment_best[g] = best
+        phase_posterior[segment_phase[g]] += m
+    filled = 0
+    for g in range(g_count):
+        m = segment_mass[g]
+        if filled == k and m <= segment_mass[top[k - 1]]:
+            continue
+        pos = filled if filled < k else k - 1
+        while pos > 0 and segment_mass[top[pos - 1]] < m:
+            top[pos] = top[pos - 1]
+            pos -= 1
+        top[pos] = g
+        if filled < k:
+            filled += 1
+    for j in range(filled, k):
+        top[j] = top[0]
+    total = 0.0
+    for j in range(k):
+        weights[j] = segment_mass[top[j]] ** power if j < filled else 0.0
+        total += weights[j]
+    for j in range(k):
+        weights[j] = (weights[j] / total if total > 0.0 else 1.0 / filled) if j < filled else 0.0
+        candidates[j] = segment_best[top[j]]
+
+
+@njit(cache=True, fastmath=True)
+def interpolate(
+    weights: np.ndarray,
+    cand_x: np.ndarray,
+    cand_y: np.ndarray,
+    cand_q: np.ndarray,
+    gain: np.ndarray,
+    y: np.ndarray,
+    n_rot: int,
+    out: np.ndarray,
+) -> None:
+    """Reactive interpolation of K candidates with Gaussian regression.
+
+    Each candidate k is a training frame state with pose ``cand_x[k]`` and IMU
+    features ``cand_y[k]``; its estimate is the conditional mean around it,
+    ``x_k + gain[q_k] (y - y_k)`` (Eq. 5-7 with the frame as the local mean), and
+    the output is their weighted mean (Eq. 10-11, 13). (Centring on the aligned
+    frame's pooled mean instead, ``mu_x[q] + gain[q] (y - mu_y[q])``, was measured
+    on the validation style and was no better.) Stored rotations share one
+    hemisphere per joint (the model's rotation reference), so the weighted mean
+    followed by renormalisation is a proper quaternion average for nearby rotations.
+
+    Parameters
+    ----------
+    weights : (K,) float64, summing to one
+    cand_x : (K, X) float32, cand_y : (K, D) float32
+    cand_q : (K,) int64
+        Each candidate's aligned-frame Gaussian (row of ``gain``), or -1 for none.
+    gain : (Q, X, D) float32
+    y : (D,) float64
+    n_rot : int
+        Leading columns that are quaternions (4 per joint).
+    out : (X,) float64
+        Written.
+    """
+    kk, x_dim = cand_x.shape
+    d = cand_y.shape[1]
+    out[:] = 0.0
+    for k in range(kk):
+        w = weights[k]
+        if w == 0.0:
+            continue
+        q = cand_q[k]
+        for j in range(x_dim):
+            v = np.float64(cand_x[k, j])
+            if q >= 0:
+                for m in range(d):
+                    v += gain[q, j, m] * (y[m] - cand_y[k, m])
+            out[j] += w * v
+    for j in range(0, n_rot, 4):
+        norm = np.sqrt(out[j] ** 2 + out[j + 1] ** 2 + out[j + 2] ** 2 + out[j + 3] ** 2)
+        if norm > 1e-12:
+            for m in range(4):
+                out[j + m] /= norm
+        else:
+            out[j] = 1.0
+            out[j + 1] = out[j + 2] = out[j + 3] = 0.0
+
+
+@njit(cache=True)
+def gather(rows: np.ndarray, source: np.ndarray, out: np.ndarray) -> None:
+    """``out[k] = source[rows[k]]`` for the uint16 bit patterns of float16 rows,
+    converted to float32 (numba has no float16; IEEE half precision by hand).
+
+    Parameters
+    ----------
+    rows : (K,) int64
+    source : (S, X) uint16
+        A float16 array viewed as uint16.
+    out : (K, X) float32
+        Written.
+    """
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        for j in range(source.shape[1]):
+            h = np.int64(source[r, j])
+            sign = -1.0 if h & 0x8000 else 1.0
+            exponent = (h >> 10) & 0x1F
+            mantissa = h & 0x3FF
+            if exponent == 0:
+                v = mantissa * 5.960464477539063e-08  # 2^-24: subnormal
+            elif exponent == 31:
+                v = np.inf if mantissa == 0 else np.nan
+            else:
+                v = (1.0 + mantissa / 1024.0) * 2.0 ** (exponent - 15)
+            out[k, j] = sign * v
+
+
+@njit(cache=True)
+def survival(x: float, grid_step: float, table: np.ndarray) -> float:
+    """Linear interpolation in ``table`` sampled every ``grid_step`` from 0 (clamped)."""
+    pos = x / grid_step
+    if pos <= 0.0:
+        return table[0]
+    i = int(pos)
+    if i >= table.shape[0] - 1:
+        return table[table.shape[0] - 1]
+    f = pos - i
+    return (1.0 - f) * table[i] + f * table[i + 1]
+
+
+@njit(cache=True)
+def push(history: np.ndarray, y: np.ndarray) -> None:
+    """Shift ``history`` (L, D) up one row and put ``y`` last."""
+    for r in range(history.shape[0] - 1):
+        history[r] = history[r + 1]
+    history[history.shape[0] - 1] = y
+
+
+# --- numpy references (tests compare the kernels with these) ---
+
+
+def update_reference(pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, beam: float) -> tuple[np.ndarray, float, float, float]:
+    """:func:`update` in numpy: returns (alpha, log_scale, zmin, zmean)."""
+    keep = (pred > beam * pred.max()) & (pred > 0)
+    z = (((y - templates.astype(np.float64)) * inv_sigma) ** 2).sum(axis=1)
+    zmin = z[keep].min()
+    alpha = np.where(keep, pred * np.exp(-0.5 * (np.where(keep, z, zmin) - zmin)), 0.0)
+    c = alpha.sum()
+    alpha /= c
+    return alpha, float(np.log(c)), float(zmin), float(np.sum(alpha[keep] * z[keep]))
+
+
+def summarise_reference(alpha: np.ndarray, segment_start: np.ndarray, segment_length: np.ndarray, segment_phase: np.ndarray, k: int, n_phases: int, power: float = 1.0) -> tuple[np.ndarray, ...]:
+    """:func:`summarise` in numpy: returns (segment_mass, segment_best, top,
+    weights, candidates, phase_posterior) for ``k <= G``."""
+    seg = np.repeat(np.arange(len(segment_start)), segment_length)
+    mass = np.bincount(seg, weights=alpha, minlength=len(segment_start))
+    best = np.array([s + int(np.argmax(alpha[s : s + n])) for s, n in zip(segment_start, segment_length)])
+    top = np.argsort(-mass, kind="stable")[:k]
+    w = mass[top] ** power
+    return mass, best, top, w / w.sum(), best[top], np.bincount(segment_phase, weights=mass, minlength=n_phases)
+
+
+def interpolate_reference(weights: np.ndarray, cand_x: np.ndarray, cand_y: np.ndarray, cand_q: np.ndarray, gain: np.ndarray, y: np.ndarray, n_rot: int) -> np.ndarray:
+    """:func:`interpolate` in numpy."""
+    est = cand_x.astype(np.float64).copy()
+    for k, q in enumerate(cand_q):
+        if q >= 0:
+            est[k] += gain[q].astype(np.float64) @ (y - cand_y[k])
+    out = weights @ est
+    rot = out[:n_rot].reshape(-1, 4)
+    out[:n_rot] = (rot / np.linalg.norm(rot, axis=1, keepdims=True)).ravel()
+    return out

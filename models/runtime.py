@@ -1,0 +1,586 @@
+"""Reconstruction at runtime: 30 Hz IMU features in, full-body poses out
+(method.md sections 7 and 8).
+
+One :class:`Reconstructor` per sensor. Every :meth:`Reconstructor.step`:
+
+1. **Forward pass** over the hierarchical model (Eq. 14, scaled), one of two
+   window variants (method.md section 8):
+
+   - ``"online"`` (default): one forward filter that runs for ever; a recovery
+     floor spreads a small share of the mass over every segment start each frame,
+     so after a dropout or an unknown movement it re-enters within frames;
+   - ``"window"``: the recursion re-run from the prior over the last ``window``
+     frames at every step (bounded memory of the past; costs ``window`` times more).
+
+   States whose predicted mass falls below ``beam`` times the largest are pruned.
+2. **Phase posterior** (sum of mass per phase) and the **K segments** with the most
+   mass, each at its most probable frame.
+3. **Reactive interpolation** of those K candidates with the Gaussian regression
+   from IMU to pose around each (Eq. 5-7, 10-13); rotations averaged on one
+   hemisphere and renormalised.
+4. **Velocity-based blending** when the leading candidate jumps to an unrelated
+   segment (another take, or not the continuation of the last one): the previous
+   motion is carried on and the difference decays with ``blend_half_life``.
+5. **Root motion**: root delta and yaw delta integrated into a world position and
+   heading (re-anchorable with :meth:`Reconstructor.reset`).
+6. **Foot clean-up**: a foot the model says is on the ground is locked where it
+   landed (two-bone IK of hip, knee, ankle) until it lifts or the lock leaves the
+   leg's reach; no ankle goes below its standing height.
+
+Buffers are allocated once in the constructor; a step allocates no arrays (the
+returned :class:`Pose` holds views of them: copy what you keep).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from gaitcast.models import kernels, postprocess
+from gaitcast.models.features import FRAME_RATE
+from gaitcast.models.hmm import HierarchicalModel, forward_plan
+
+VARIANTS = ("online", "window")
+
+
+def phase_names(model: HierarchicalModel) -> list[str]:
+    """The model's phases as ``behaviour/phase``, in its order."""
+    return [f"{b}/{p}" for b, p in model.meta["phases"]]
+
+
+@dataclass(frozen=True)
+class PoseColumns:
+    """Where each part of a stored pose-feature vector starts (from the model's
+    ``pose_features`` meta, in its order); -1 for parts an older model lacks."""
+
+    rotations: int
+    root_delta: int
+    yaw_delta: int
+    root_height: int
+    contacts: int
+    sensor_yaw: int
+
+    @classmethod
+    def of(cls, model: HierarchicalModel) -> PoseColumns:
+        pf = model.meta["pose_features"]
+        start, found = 0, {}
+        for part in ("rotations", "root_delta", "yaw_delta", "root_height", "contacts", "sensor_yaw"):
+            if part in pf:
+                found[part] = start
+                start += int(pf[part])
+        return cls(**{f: found.get(f, -1) for f in cls.__dataclass_fields__})
+
+
+def emission_sigma(model: HierarchicalModel, factor: float | None) -> np.ndarray:
+    """Emission standard deviations (D,): ``factor`` times the residual spread the
+    model's widths were derived from (training stores that spread times its own
+    chosen factor), or the model's widths as they are if ``factor`` is None."""
+    sigma = model.arrays["emission_sigma"].astype(np.float64)
+    if factor is None:
+        return sigma
+    chosen = (model.meta.get("validation", {}).get("chosen") or {}).get("sigma_factor", 1.0)
+    return sigma / float(chosen) * factor
+
+
+class HeadingFilter:
+    """The body's heading: predicted yaw deltas integrated, pulled towards the
+    heading the sensor's own yaw implies.
+
+    The model predicts, besides the yaw delta, where the sensor's forward axis
+    points relative to the body (it swings with the gait, so it is a pose
+    feature). The sensor's yaw minus that is a drift-free but noisy heading, up to
+    the unknown zero of the sensor's world (magnetic north, or wherever its
+    filter started): the offset is learnt over the first ``settle`` frames after
+    a reset, while the integrated heading is still true; afterwards every frame
+    moves the heading ``gain`` of the way towards the sensor's.
+
+    Parameters
+    ----------
+    gain : float
+        Share of the disagreement corrected per frame (0: integrate only).
+    settle : int
+        Frames used to learn the sensor's yaw offset.
+    """
+
+    def __init__(self, gain: float = 0.15, settle: int = 30) -> None:
+        self.gain, self.settle = gain, settle
+        self.reset(0.0)
+
+    def reset(self, heading: float) -> None:
+        self.heading = float(heading)
+        self.innovation = 0.0
+        """The last disagreement between the sensor's heading and the model's, radians."""
+        self._frames = 0
+        self._seen = 0
+        self._c = self._s = 0.0
+        self._offset = 0.0
+
+    def step(self, yaw_delta: float, sensor_yaw: float, rel_cos: float, rel_sin: float) -> float:
+        """The heading of this frame, radians."""
+        if self._frames:
+            self.heading += yaw_delta
+        self._frames += 1
+        if self.gain <= 0 or not np.isfinite(sensor_yaw) or rel_cos * rel_cos + rel_sin * rel_sin < 0.01:
+            return self.heading
+        estimate = sensor_yaw - np.arctan2(rel_sin, rel_cos)
+        if self._seen < self.settle:
+            d = self.heading - estimate
+            self._c += np.cos(d)
+            self._s += np.sin(d)
+            self._offset = float(np.arctan2(self._s, self._c))
+        else:
+            error = estimate + self._offset - self.heading
+            self.innovation = float(np.arctan2(np.sin(error), np.cos(error)))
+            self.heading += self.gain * self.innovation
+        self._seen += 1
+        return self.heading
+
+
+class RootMotion:
+    """The root's world position and heading, integrated frame by frame from
+    predicted pose features (root delta in the last frame's heading frame, yaw
+    delta, root height), the heading through a :class:`HeadingFilter`. The
+    runtime and the evaluation's baselines share it.
+
+    Parameters
+    ----------
+    columns : PoseColumns
+    heading_gain : float
+    """
+
+    def __init__(self, columns: PoseColumns, heading_gain: float) -> None:
+        self.columns = columns
+        self.heading_filter = HeadingFilter(heading_gain)
+        self.position = np.zeros(3)
+        self.reset(None, 0.0)
+
+    def reset(self, position: np.ndarray | None, heading: float) -> None:
+        """Anchor: the root at ``position`` (metres, world; None: the origin) facing ``heading``."""
+        self.position[:] = 0.0 if position is None else position
+        self.heading = float(heading)
+        self.yaw_delta = 0.0
+        self._first = True
+        self.heading_filter.reset(heading)
+
+    def step(self, x: np.ndarray, sensor_yaw: float) -> None:
+        """Advance by one frame's pose features ``x`` (X,) and the sensor's yaw (NaN: none)."""
+        col = self.columns
+        if not self._first:
+            s, c = np.sin(self.heading), np.cos(self.heading)
+            forward, left = float(x[col.root_delta]), float(x[col.root_delta + 1])
+            self.position[0] += s * forward + c * left
+            self.position[2] += c * forward - s * left
+        self._first = False
+        k = col.sensor_yaw
+        before = self.heading
+        if k >= 0:
+            self.heading = self.heading_filter.step(float(x[col.yaw_delta]), sensor_yaw, float(x[k]), float(x[k + 1]))
+        else:
+            self.heading = self.heading_filter.step(float(x[col.yaw_delta]), float("nan"), 0.0, 0.0)
+        self.yaw_delta = self.heading - before
+        self.position[1] = x[col.root_height]
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """How the runtime reconstructs.
+
+    The defaults were chosen on a validation style never trained on nor reported
+    (``youthful`` of the Bandai set, with a model trained on four other styles):
+    see the README's "Reconstruction at runtime".
+
+    Attributes
+    ----------
+    variant : {"online", "window"}
+    window : int
+        Frames re-run by the ``"window"`` variant.
+    floor : float
+        Share of the mass spread over segment starts per frame (``"online"``).
+    beam : float
+        Relative mass below which states are pruned (0: keep all).
+    k : int or None
+        Segments interpolated (None: the model's choice).
+    regression : bool
+        Apply the Gaussian regression around each candidate (Eq. 5-7).
+    blend_half_life : float
+        Seconds for a blending offset to halve (0, the default: no blending; on
+        the validation style it cost accuracy at every setting tried, see the README).
+    blend_threshold_deg : float
+        Smallest jump of a joint (beyond the motion carried on) that starts a blend.
+    foot_cleanup : bool
+        Lock planted feet by two-bone IK, keep ankles above the floor (off by
+        default: on the validation style it cost accuracy, 0.13 cm).
+    confidence_smoothing : float
+        Seconds of the confidence's exponential smoothing.
+    heading_tolerance_deg : float
+        How far the sensor's heading may disagree with the model's before the
+        confidence drops (a turn the model cannot explain shows up there).
+    heading_gain : float
+        How fast the sensor's yaw corrects the heading (:class:`HeadingFilter`).
+    emission_factor : float or None
+        Emission widths as this factor times the training residual spread of the
+        IMU features (:func:`emission_sigma`); None: the model's own factor (chosen
+        in training by held-out log-likelihood, not by pose error).
+    weight_power : float
+        Candidates are weighted by their segment's mass to this power (1: in
+        proportion; smaller: more evenly, a broader average).
+    mount_tolerance_deg : float
+        The smallest width, as an angle, of the gravity-direction emissions: how
+        far a strapped-on sensor may sit off the training mount before the
+        templates stop matching (their spread in training is about one degree).
+
+    """
+
+    variant: str = "online"
+    window: int = 15
+    floor: float = 1e-3
+    beam: float = 1e-7
+    k: int | None = None
+    regression: bool = True
+    blend_half_life: float = 0.0
+    blend_threshold_deg: float = 15.0
+    foot_cleanup: bool = False
+    confidence_smoothing: float = 0.3
+    heading_tolerance_deg: float = 10.0
+    heading_gain: float = 0.15
+    emission_factor: float | None = 0.5
+    weight_power: float = 0.5
+    mount_tolerance_deg: float = 6.0
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant {self.variant!r}: one of {', '.join(VARIANTS)}")
+        if self.window < 1 or not 0.0 <= self.floor < 1.0 or not 0.0 <= self.beam < 1.0:
+            raise ValueError("window must be >= 1, floor and beam in [0, 1)")
+        if self.k is not None and self.k < 1:
+            raise ValueError("k must be >= 1")
+        if self.emission_factor is not None and not self.emission_factor > 0:
+            raise ValueError("emission_factor must be positive")
+
+
+@dataclass
+class Pose:
+    """One reconstructed frame. Arrays are views of the reconstructor's buffers,
+    valid until the next step.
+
+    Attributes
+    ----------
+    rotations : ndarray, shape (J, 4)
+        Local joint rotations, w-first; the hips' is heading-free (add ``heading``).
+    root_delta : ndarray, shape (3,)
+        Hips displacement since the last frame in the last frame's heading frame
+        (forward, left, up), metres.
+    yaw_delta : float
+        Heading change since the last frame, radians, positive turning left: the
+        model's, plus the correction from the sensor's yaw (so that integrating
+        it gives ``heading``).
+    root_height : float
+        Hips height above the floor, metres.
+    root_position : ndarray, shape (3,)
+        Integrated hips position, metres, world frame.
+    heading : float
+        Integrated heading, radians.
+    phase : int
+        Most probable phase (index into the model's phases).
+    phase_posterior : ndarray, shape (P,)
+    confidence : float
+        In [0, 1], smoothed: how well the recent IMU frames fit the model's
+        templates (the chi-square survival of the posterior-mean distance) times
+        how well its turning agrees with the sensor's own yaw.
+    contacts : ndarray, shape (2,)
+        Probability that the left and right foot are on the ground.
+    log_likelihood : float
+        log p(y_t | y_1..t-1) under the model.
+    """
+
+    rotations: np.ndarray
+    root_delta: np.ndarray
+    yaw_delta: float
+    root_height: float
+    root_position: np.ndarray
+    heading: float
+    phase: int
+    phase_posterior: np.ndarray
+    confidence: float
+    contacts: np.ndarray
+    log_likelihood: float
+
+
+class Reconstructor:
+    """Turns 30 Hz IMU feature vectors into poses with one model.
+
+    Parameters
+    ----------
+    model : HierarchicalModel
+    config : RuntimeConfig
+    """
+
+    def __init__(self, model: HierarchicalModel, config: RuntimeConfig = RuntimeConfig()) -> None:
+        self.model = model
+        self.config = config
+        a = model.arrays
+        plan = forward_plan(model)
+        i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
+        self._plan = plan.kernel_args()
+        t = model.transitions
+        self._frame_moves = (float(t.frame_self), float(t.frame_next), float(t.frame_skip))
+        self._templates = np.ascontiguousarray(a["state_y"], dtype=np.float32)
+        # float16 rows as their bit patterns: kernels.gather converts the K it needs.
+        self._state_x = np.ascontiguousarray(a["state_x"], dtype=np.float16).view(np.uint16)
+        self._state_y = np.ascontiguousarray(a["state_y"], dtype=np.float16).view(np.uint16)
+        sigma = emission_sigma(model, config.emission_factor)
+        up = [i for i, name in enumerate(model.meta["imu_features"]["names"]) if name.startswith("up_")]
+        sigma[up] = np.maximum(sigma[up], np.sin(np.radians(config.mount_tolerance_deg)))
+        self._inv_sigma = 1.0 / sigma
+        self._log_norm = float(-np.sum(np.log(sigma)) - 0.5 * len(sigma) * np.log(2 * np.pi))
+        self._gain = np.ascontiguousarray(a["gauss_gain"], dtype=np.float32)
+        self._state_q = i64(a["phase_gauss_start"][a["segment_phase"][a["state_segment"]]] + a["state_frame"])
+        self._segment_start = i64(a["segment_start"])
+        self._segment_length = i64(a["segment_length"])
+        self._segment_phase = i64(a["segment_phase"])
+        self._segment_take = i64(a["segment_take"])
+        self._phase_next = i64(a["phase_next"])
+        pf = model.meta["pose_features"]
+        self.n_rot = int(pf["rotations"])
+        self.columns = PoseColumns.of(model)
+        self._root = RootMotion(self.columns, config.heading_gain)
+        s, g, p = model.num_states, len(self._segment_start), len(self._phase_next)
+        d, x_dim = self._templates.shape[1], self._state_x.shape[1]
+        self.num_joints = self.n_rot // 4
+        self.k = int(config.k or model.meta.get("k_segments", 8))
+        self.k = max(1, min(self.k, g))
+        # Buffers (allocated once).
+        self._alpha = np.full(s, 1.0 / s)
+        self._pred = np.empty(s)
+        self._z = np.empty(s)
+        self._phase_flow = np.empty(p)
+        self._behaviour_flow = np.empty(len(plan.per_behaviour))
+        self._segment_mass = np.empty(g)
+        self._segment_best = np.empty(g, dtype=np.int64)
+        self._top = np.zeros(self.k, dtype=np.int64)
+        self._phase_posterior = np.zeros(p)
+        self._weights = np.empty(self.k)
+        self._cand_state = np.empty(self.k, dtype=np.int64)
+        self._cand_q = np.empty(self.k, dtype=np.int64)
+        self._cand_x = np.empty((self.k, x_dim), dtype=np.float32)
+        self._cand_y = np.empty((self.k, d), dtype=np.float32)
+        self._y = np.empty(d)
+        self._raw = np.empty(x_dim)
+        self._out = np.empty(x_dim)
+        self._prev = np.empty(x_dim)
+        self._prev2 = np.empty(x_dim)
+        self._offset = np.zeros(x_dim)
+        self._offset[0 : self.n_rot : 4] = 1.0
+        self._scratch = np.zeros(20)
+        self._blend_scratch = np.zeros(8)
+        self._history = np.zeros((config.window, d))  # "window": the last informative frames, newest last
+        # Skeleton for root motion and foot clean-up.
+        self._parents = i64(a["skeleton_parents"])
+        self._offsets = np.ascontiguousarray(a["skeleton_offsets"], dtype=np.float64)
+        names = list(model.meta["skeleton"]["names"])
+        joint = model.joint_index
+        self.hips = joint("hips")
+        """Index of the hips joint (the root the pose's root motion moves)."""
+        self._folded = np.zeros(len(names), dtype=bool)
+        j = int(self._parents[self.hips])
+        while j >= 0:
+            self._folded[j] = True
+            j = int(self._parents[j])
+        self._legs = np.array([[joint(f"{side}_upper_leg"), joint(f"{side}_lower_leg"), joint(f"{side}_foot")] for side in ("left", "right")], dtype=np.int64)
+        self._local = np.zeros((len(names), 4))
+        self._rot_g = np.zeros((len(names), 4))
+        self._pos_g = np.zeros((len(names), 3))
+        self._root_rot = np.zeros(4)
+        self._root_delta = np.zeros(3)
+        self._contacts = np.zeros(2)
+        self._locked = np.zeros(2, dtype=bool)
+        self._lock = np.zeros((2, 3))
+        self._target = np.zeros(3)
+        self._ankle_floor = self._standing_ankle_heights()
+        self._blend_cos = float(np.cos(np.radians(config.blend_threshold_deg) / 2))
+        self.blends = 0
+        """Blends started since construction (velocity-based blending)."""
+        self._decay = 0.5 ** (1.0 / (FRAME_RATE * config.blend_half_life)) if config.blend_half_life > 0 else 0.0
+        self._heading_tolerance = float(np.radians(config.heading_tolerance_deg))
+        self._conf_alpha = 1.0 - np.exp(-1.0 / (FRAME_RATE * max(config.confidence_smoothing, 1e-6)))
+        self._chi2_step = 40.0 * d / 4095
+        self._chi2_sf = chi2.sf(np.arange(4096) * self._chi2_step, d)
+        self.reset()
+
+    # --- public ---
+
+    @property
+    def phases(self) -> list[str]:
+        """Phase names, ``behaviour/phase``, in the model's order."""
+        return phase_names(self.model)
+
+    def reset(self, position: np.ndarray | None = None, heading: float = 0.0) -> None:
+        """Forget the past: the prior again, root at ``position`` facing ``heading``."""
+        self._alpha[:] = 1.0 / len(self._alpha)
+        self._frames = 0
+        self._informative = 0
+        self._root.reset(position, heading)
+        self._confidence = 1.0
+        self._leader = -1
+        self._locked[:] = False
+        self._offset[:] = 0.0
+        self._offset[0 : self.n_rot : 4] = 1.0
+
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the kernels this configuration
+        uses, by three steps on the model's own mean features, then reset to the
+        anchor the reconstructor had."""
+        position, heading = self._root.position.copy(), self._root.heading
+        y = np.asarray(self.model.arrays["gauss_mu_y"][0], dtype=np.float64)
+        for _ in range(3):  # blending starts on the third frame
+            self.step(y, 0.0)
+        self.reset(position, heading)
+
+    def step(self, y: np.ndarray, sensor_yaw: float = float("nan")) -> Pose:
+        """Reconstruct the pose of one 30 Hz frame.
+
+        Parameters
+        ----------
+        y : ndarray, shape (D,)
+            The frame's IMU features (:func:`gaitcast.models.features.imu_frame_features`).
+            Non-finite values (a dropout) are treated as a frame that says nothing.
+        sensor_yaw : float, optional
+            The sensor's yaw this frame (:func:`gaitcast.models.features.sensor_yaw`),
+            radians: keeps the heading from drifting (NaN: integrate only).
+        """
+        cfg = self.config
+        self._y[:] = y
+        informative = bool(np.isfinite(self._y.sum()))
+        if informative:
+            self._informative += 1
+        else:
+            self._y[:] = 0.0
+        if cfg.variant == "online":
+            log_c, zmin, zmean = self._filter_step(self._y, informative, first=self._frames == 0)
+        else:
+            # Re-run from the prior over the last `window` informative frames (a
+            # dropout adds none: its output repeats the last one's).
+            if informative:
+                kernels.push(self._history, self._y)
+            n = min(self._informative, cfg.window)
+            log_c = zmin = zmean = 0.0
+            for i in range(cfg.window - n, cfg.window):
+                log_c, zmin, zmean = self._filter_step(self._history[i], True, first=i == cfg.window - n)
+        kernels.summarise(
+            self._alpha, self._segment_start, self._segment_length, self._segment_phase,
+            self._segment_mass, self._segment_best, self.config.weight_power, self._top, self._weights, self._cand_state, self._phase_posterior,
+        )
+        self._interpolate(informative)
+        self._blend()
+        self._root_motion(sensor_yaw if informative else float("nan"))
+        if cfg.foot_cleanup:
+            self._clean_feet()
+        else:
+            self._forward_kinematics()
+        if informative:
+            # How well the frame fits the templates, times how well the model's
+            # turning agrees with the sensor's.
+            agree = self._root.heading_filter.innovation / self._heading_tolerance
+            fit = kernels.survival(zmean, self._chi2_step, self._chi2_sf) * float(np.exp(-0.5 * agree * agree))
+            self._confidence += self._conf_alpha * (fit - self._confidence)
+        else:
+            self._confidence *= 1.0 - self._conf_alpha
+        self._frames += 1
+        return Pose(
+            rotations=self._local,
+            root_delta=self._root_delta,
+            yaw_delta=self._root.yaw_delta,
+            root_height=float(self._out[self.columns.root_height]),
+            root_position=self._root.position,
+            heading=self._root.heading,
+            phase=int(np.argmax(self._phase_posterior)),
+            phase_posterior=self._phase_posterior,
+            confidence=self._confidence,
+            contacts=self._contacts,
+            log_likelihood=(log_c - 0.5 * zmin + self._log_norm) if informative else 0.0,
+        )
+
+    @property
+    def global_positions(self) -> np.ndarray:
+        """World joint positions of the last step, (J, 3) metres (a view)."""
+        return self._pos_g
+
+    @property
+    def global_rotations(self) -> np.ndarray:
+        """World joint rotations of the last step, (J, 4) (a view)."""
+        return self._rot_g
+
+    # --- the steps ---
+
+    def _filter_step(self, y: np.ndarray, informative: bool, first: bool) -> tuple[float, float, float]:
+        """One forward step of ``self._alpha`` on the IMU features ``y`` (D,)."""
+        cfg = self.config
+        alpha = self._alpha
+        if first:
+            self._pred[:] = 1.0 / len(self._pred)
+        else:
+            floor = cfg.floor if cfg.variant == "online" else 0.0
+            kernels.predict(alpha, *self._plan, *self._frame_moves, floor, self._pred, self._phase_flow, self._behaviour_flow)
+        if not informative:
+            alpha[:] = self._pred
+            return 0.0, 0.0, 0.0
+        return kernels.update(self._pred, self._templates, y, self._inv_sigma, cfg.beam, self._z, alpha)
+
+    def _interpolate(self, informative: bool) -> None:
+        kernels.gather(self._cand_state, self._state_x, self._cand_x)
+        kernels.gather(self._cand_state, self._state_y, self._cand_y)
+        if self.config.regression and informative:
+            np.take(self._state_q, self._cand_state, out=self._cand_q, mode="clip")  # "clip": no temporary
+        else:
+            self._cand_q[:] = -1  # a dropout says nothing to regress on
+        kernels.interpolate(self._weights, self._cand_x, self._cand_y, self._cand_q, self._gain, self._y, self.n_rot, self._raw)
+
+    def _related(self, before: int, now: int) -> bool:
+        """Whether segment ``now`` continues segment ``before`` (same take, the same
+        segment or its next phase)."""
+        if before < 0 or now == before:
+            return True
+        return bool(self._segment_take[now] == self._segment_take[before] and self._segment_phase[now] == self._phase_next[self._segment_phase[before]])
+
+    def _blend(self) -> None:
+        leader = int(self._top[0])
+        unrelated = not self._related(self._leader, leader)
+        self._leader = leader
+        if self._frames < 2 or self._decay == 0:
+            self._out[:] = self._raw
+        elif postprocess.blend(self._raw, self._prev, self._prev2, self._offset, unrelated, self._blend_cos, self._decay, self.n_rot, self._out, self._blend_scratch):
+            self.blends += 1
+        self._prev2[:] = self._prev if self._frames else self._out
+        self._prev[:] = self._out
+        n = self.n_rot
+        self._local[:] = self._out[:n].reshape(-1, 4)
+        c = self.columns.contacts
+        if c >= 0:
+            np.clip(self._out[c : c + 2], 0.0, 1.0, out=self._contacts)
+
+    def _root_motion(self, sensor_yaw: float) -> None:
+        self._root.step(self._out, sensor_yaw)
+        d = self.columns.root_delta
+        self._root_delta[:] = self._out[d : d + 3]
+        half = 0.5 * self._root.heading
+        self._root_rot[0], self._root_rot[2] = np.cos(half), np.sin(half)  # about +Y
+
+    def _forward_kinematics(self) -> None:
+        postprocess.forward_kinematics(self._local, self._offsets, self._parents, self.hips, self._root_rot, self._root.position, self._folded, self._rot_g, self._pos_g)
+
+    def _standing_ankle_heights(self) -> np.ndarray:
+        """Each ankle's height above its toes in the rest pose: the lowest it can go."""
+        local = np.zeros((len(self._parents), 4))
+        local[:, 0] = 1.0
+        rot_g, pos_g = np.zeros_like(local), np.zeros((len(self._parents), 3))
+        postprocess.forward_kinematics(local, self._offsets, self._parents, self.hips, np.array([1.0, 0, 0, 0]), np.zeros(3), self._folded, rot_g, pos_g)
+        lowest = pos_g[~self._folded, 1].min()
+        return np.array([pos_g[foot, 1] - lowest for _, _, foot in self._legs])
+
+    def _clean_feet(self) -> None:
+        postprocess.clean_feet(
+            self._local, self._offsets, self._parents, self.hips, self._root_rot, self._root.position, self._folded,
+            self._legs, self._contacts, self._ankle_floor, self._locked, self._lock, self._rot_g, self._pos_g, self._target, self._scratch,
+        )

@@ -1,0 +1,247 @@
+"""The numba kernels against their numpy references, on random models (seeded;
+the seed is in each test's id, so a failure names it)."""
+
+import numpy as np
+import pytest
+
+from gaitcast.models import kernels, postprocess, quat
+from gaitcast.models.hmm import HierarchicalModel, Transitions, forward_plan, forward_step
+from gaitcast.models.skeleton import Skeleton
+
+SEEDS = [0, 1, 2, 3, 4]
+
+
+def random_model(seed: int, d: int = 4, x_dim: int = 9) -> HierarchicalModel:
+    """A valid model with random structure and values: 2-4 behaviours, a few
+    phases each, segments of 1-6 frames (one-frame segments included)."""
+    rng = np.random.default_rng(seed)
+    n_beh = int(rng.integers(2, 5))
+    phase_behaviour, phase_next = [], []
+    for b in range(n_beh):
+        n_ph = int(rng.integers(1, 4))
+        first = len(phase_behaviour)
+        for p in range(n_ph):
+            phase_behaviour.append(b)
+            phase_next.append(first + (p + 1) % n_ph)
+    n_phases = len(phase_behaviour)
+    phase_frames = rng.integers(1, 7, size=n_phases)
+    seg_phase = np.concatenate([np.full(int(rng.integers(1, 5)), p) for p in range(n_phases)])
+    seg_length = phase_frames[seg_phase]
+    seg_start = np.concatenate(([0], np.cumsum(seg_length)[:-1]))
+    s = int(seg_length.sum())
+    state_segment = np.repeat(np.arange(len(seg_phase)), seg_length)
+    state_frame = np.concatenate([np.arange(n) for n in seg_length])
+    gauss_start = np.concatenate(([0], np.cumsum(phase_frames)[:-1]))
+    q = int(phase_frames.sum())
+    arrays = {
+        "state_y": rng.normal(size=(s, d)).astype(np.float16),
+        "state_x": rng.normal(size=(s, x_dim)).astype(np.float16),
+        "state_segment": state_segment.astype(np.int32),
+        "state_frame": state_frame.astype(np.int32),
+        "segment_start": seg_start.astype(np.int32),
+        "segment_length": seg_length.astype(np.int32),
+        "segment_phase": seg_phase.astype(np.int32),
+        "segment_take": rng.integers(0, 3, size=len(seg_phase)).astype(np.int32),
+        "segment_original_length": seg_length.astype(np.int32),
+        "phase_behaviour": np.array(phase_behaviour, dtype=np.int32),
+        "phase_index": np.zeros(n_phases, dtype=np.int32),
+        "phase_next": np.array(phase_next, dtype=np.int32),
+        "phase_frames": phase_frames.astype(np.int32),
+        "phase_gauss_start": gauss_start.astype(np.int32),
+        "gauss_mu_x": rng.normal(size=(q, x_dim)).astype(np.float32),
+        "gauss_mu_y": rng.normal(size=(q, d)).astype(np.float32),
+        "gauss_gain": (0.1 * rng.normal(size=(q, x_dim, d))).astype(np.float32),
+        "gauss_cond_var": np.ones((q, x_dim), dtype=np.float32),
+        "gauss_count": np.ones(q, dtype=np.int32),
+        "emission_sigma": rng.uniform(0.5, 2.0, size=d).astype(np.float32),
+    }
+    trans = rng.dirichlet(np.ones(3), size=2)
+    t = Transitions(*trans[0], *trans[1])
+    meta = {"behaviours": [f"b{i}" for i in range(n_beh)], "phases": [[f"b{b}", "p"] for b in phase_behaviour]}
+    model = HierarchicalModel(arrays, t, meta)
+    return model
+
+
+def plan_arrays(model):
+    plan = forward_plan(model)
+    return plan, plan.kernel_args()
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("floor", [0.0, 0.01])
+def test_predict_equals_the_numpy_step(seed, floor):
+    model = random_model(seed)
+    plan, arrays = plan_arrays(model)
+    rng = np.random.default_rng(100 + seed)
+    alpha = rng.dirichlet(np.ones(model.num_states))
+    expected = forward_step(model, plan, alpha)
+    g = len(plan.segment_start)
+    if floor:
+        expected = (1 - floor) * expected
+        np.add.at(expected, plan.segment_start, floor / g)
+    out = np.empty(model.num_states)
+    t = model.transitions
+    kernels.predict(alpha, *arrays, t.frame_self, t.frame_next, t.frame_skip, floor, out, np.empty(len(plan.per_phase)), np.empty(len(plan.per_behaviour)))
+    np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-15, err_msg=f"seed {seed}")
+    assert out.sum() == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("beam", [0.0, 0.2])
+def test_update_equals_the_numpy_reference(seed, beam):
+    model = random_model(seed)
+    rng = np.random.default_rng(200 + seed)
+    pred = rng.dirichlet(np.ones(model.num_states))
+    templates = model.arrays["state_y"].astype(np.float32)
+    y = rng.normal(size=templates.shape[1])
+    inv_sigma = 1.0 / model.arrays["emission_sigma"].astype(np.float64)
+    alpha = np.empty(model.num_states)
+    log_c, zmin, zmean = kernels.update(pred, templates, y, inv_sigma, beam, np.empty(model.num_states), alpha)
+    ref_alpha, ref_c, ref_zmin, ref_zmean = kernels.update_reference(pred, templates, y, inv_sigma, beam)
+    np.testing.assert_allclose(alpha, ref_alpha, rtol=1e-9, atol=1e-15, err_msg=f"seed {seed}")
+    assert (log_c, zmin, zmean) == pytest.approx((ref_c, ref_zmin, ref_zmean), rel=1e-9)
+    assert alpha.sum() == pytest.approx(1.0)
+    if beam:
+        assert np.all(alpha[pred <= beam * pred.max()] == 0.0)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("power", [1.0, 0.5])
+def test_summarise_equals_the_numpy_reference(seed, power):
+    model = random_model(seed)
+    a = model.arrays
+    rng = np.random.default_rng(300 + seed)
+    alpha = rng.dirichlet(np.ones(model.num_states))
+    g, p = len(a["segment_start"]), len(a["phase_next"])
+    k = min(3, g)
+    mass, best, top, w, cand, post = np.empty(g), np.empty(g, np.int64), np.empty(k, np.int64), np.empty(k), np.empty(k, np.int64), np.empty(p)
+    i64 = lambda v: v.astype(np.int64)  # noqa: E731
+    kernels.summarise(alpha, i64(a["segment_start"]), i64(a["segment_length"]), i64(a["segment_phase"]), mass, best, power, top, w, cand, post)
+    ref = kernels.summarise_reference(alpha, a["segment_start"], a["segment_length"], a["segment_phase"], k, p, power)
+    for got, want in zip((mass, best, top, w, cand, post), ref):
+        np.testing.assert_allclose(got, want, rtol=1e-12, err_msg=f"seed {seed}")
+    assert post.sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_interpolate_equals_the_numpy_reference(seed):
+    rng = np.random.default_rng(400 + seed)
+    k, x_dim, d, q = 5, 3 * 4 + 3, 6, 7
+    w = rng.dirichlet(np.ones(k))
+    cand_x = rng.normal(size=(k, x_dim)).astype(np.float32)
+    cand_y = rng.normal(size=(k, d)).astype(np.float32)
+    cand_q = rng.integers(-1, q, size=k)
+    gain = rng.normal(size=(q, x_dim, d)).astype(np.float32)
+    y = rng.normal(size=d)
+    out = np.empty(x_dim)
+    kernels.interpolate(w, cand_x, cand_y, cand_q, gain, y, 12, out)
+    want = kernels.interpolate_reference(w, cand_x, cand_y, cand_q, gain, y, 12)
+    np.testing.assert_allclose(out, want, rtol=1e-5, atol=1e-5, err_msg=f"seed {seed}")
+    assert np.linalg.norm(out[:12].reshape(-1, 4), axis=1) == pytest.approx(np.ones(3))
+
+
+def test_known_answer_two_state_forward():
+    """Two one-frame segments in one phase: A and the forward recursion by hand."""
+    arrays = random_model(0).arrays
+    d = 1
+    arrays = {
+        **arrays,
+        "state_y": np.array([[0.0], [2.0]], dtype=np.float16),
+        "state_x": np.zeros((2, 1), dtype=np.float16),
+        "state_segment": np.array([0, 1], np.int32), "state_frame": np.zeros(2, np.int32),
+        "segment_start": np.array([0, 1], np.int32), "segment_length": np.ones(2, np.int32),
+        "segment_phase": np.zeros(2, np.int32), "segment_take": np.zeros(2, np.int32), "segment_original_length": np.ones(2, np.int32),
+        "phase_behaviour": np.zeros(1, np.int32), "phase_index": np.zeros(1, np.int32), "phase_next": np.zeros(1, np.int32),
+        "phase_frames": np.ones(1, np.int32), "phase_gauss_start": np.zeros(1, np.int32),
+        "gauss_mu_x": np.zeros((1, 1), np.float32), "gauss_mu_y": np.zeros((1, d), np.float32), "gauss_gain": np.zeros((1, 1, d), np.float32),
+        "gauss_cond_var": np.ones((1, 1), np.float32), "gauss_count": np.ones(1, np.int32), "emission_sigma": np.ones(d, np.float32),
+    }
+    t = Transitions(0.6, 0.3, 0.1, 0.5, 0.5, 0.0)
+    model = HierarchicalModel(arrays, t, {"behaviours": ["walk"], "phases": [["walk", "p"]]})
+    # By hand: stay 0.6; the 0.4 that leaves goes half to the own start, half
+    # spread over both segments of the (same) next phase.
+    a = np.array([[0.6 + 0.2 + 0.1, 0.1], [0.1, 0.6 + 0.2 + 0.1]])
+    b = lambda y: np.exp(-0.5 * (y - np.array([0.0, 2.0])) ** 2) / np.sqrt(2 * np.pi)  # noqa: E731
+    ys = [0.1, 1.9, 1.5]
+    alpha = 0.5 * b(ys[0])
+    for y in ys[1:]:
+        alpha = (alpha @ a) * b(y)
+    expected = np.log(alpha.sum())
+    plan, arrs = plan_arrays(model)
+    al, pred = np.full(2, 0.5), np.empty(2)
+    inv = np.ones(1)
+    total = 0.0
+    for i, y in enumerate(ys):
+        if i:
+            kernels.predict(al, *arrs, t.frame_self, t.frame_next, t.frame_skip, 0.0, pred, np.empty(1), np.empty(1))
+        else:
+            pred[:] = 0.5
+        log_c, zmin, _ = kernels.update(pred, model.arrays["state_y"].astype(np.float32), np.array([y]), inv, 0.0, np.empty(2), al)
+        total += log_c - 0.5 * zmin - 0.5 * np.log(2 * np.pi)
+    assert total == pytest.approx(expected, abs=1e-10)
+    assert expected == pytest.approx(-4.79443, abs=1e-5)  # pinned: the hand recursion above
+
+
+def test_push_shifts_the_history():
+    h = np.zeros((3, 2))
+    kernels.push(h, np.array([1.0, 2.0]))
+    kernels.push(h, np.array([3.0, 4.0]))
+    np.testing.assert_array_equal(h, [[0, 0], [1, 2], [3, 4]])
+
+
+def test_forward_kinematics_equals_the_skeleton():
+    rng = np.random.default_rng(7)
+    parents = np.array([-1, 0, 1, 2, 1, 4])
+    offsets = rng.normal(size=(6, 3))
+    sk = Skeleton(tuple(f"j{i}" for i in range(6)), parents, offsets, tuple(() for _ in range(6)))
+    local = quat.normalize(rng.normal(size=(6, 4)))
+    root_q = quat.normalize(rng.normal(size=4))
+    root_p = rng.normal(size=3)
+    hips = 1
+    folded = np.array([True, False, False, False, False, False])
+    rot_g, pos_g = np.empty((6, 4)), np.empty((6, 3))
+    postprocess.forward_kinematics(local, offsets, parents, hips, root_q, root_p, folded, rot_g, pos_g)
+    ref_local = local.copy()
+    ref_local[0] = quat.IDENTITY
+    ref_local[1] = quat.multiply(root_q, local[1])
+    trans = np.repeat(offsets[None], 1, axis=0).copy()
+    trans[0, 0] = 0.0
+    trans[0, 1] = root_p
+    ref_rot, ref_pos = sk.forward_kinematics(ref_local[None], trans)
+    np.testing.assert_allclose(pos_g[1:], ref_pos[0, 1:], atol=1e-12)
+    np.testing.assert_allclose(np.abs(np.sum(rot_g[1:] * ref_rot[0, 1:], axis=1)), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_two_bone_ik_reaches_a_reachable_target_and_keeps_the_foot(seed):
+    rng = np.random.default_rng(500 + seed)
+    parents = np.array([-1, 0, 1, 2])
+    offsets = np.array([[0, 0, 0], [0.1, 0, 0], [0, -0.42, 0], [0, -0.40, 0.0]])
+    local = quat.normalize(rng.normal(size=(4, 4)) * [1, 0.3, 0.3, 0.3] + [3, 0, 0, 0])
+    rot_g, pos_g = np.empty((4, 4)), np.empty((4, 3))
+    args = (offsets, parents, 0, np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(4, bool), rot_g, pos_g)
+    postprocess.forward_kinematics(local, *args)
+    target = pos_g[1] + np.array([0.0, -0.6, 0.0]) + 0.15 * rng.normal(size=3)
+    foot = rot_g[3].copy()
+    postprocess.two_bone_ik(local, rot_g, pos_g, 1, 2, 3, target, np.zeros(20))
+    postprocess.forward_kinematics(local, *args)
+    assert np.linalg.norm(pos_g[3] - target) < 1e-9, f"seed {seed}"
+    assert abs(np.sum(rot_g[3] * foot)) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_blend_starts_only_on_a_jump_and_then_decays():
+    n_rot, x_dim = 4, 5
+    prev2 = np.array([1.0, 0, 0, 0, 0.0])
+    prev = np.array([1.0, 0, 0, 0, 0.0])
+    small = np.concatenate((quat.from_axis_angle(np.array([0.0, 1, 0]), np.radians(5.0)), [0.0]))
+    big = np.concatenate((quat.from_axis_angle(np.array([0.0, 1, 0]), np.radians(40.0)), [1.0]))
+    offset = np.array([1.0, 0, 0, 0, 0])
+    out = np.empty(x_dim)
+    cos15 = np.cos(np.radians(15.0) / 2)
+    assert not postprocess.blend(small, prev, prev2, offset, True, cos15, 0.5, n_rot, out, np.zeros(8))
+    np.testing.assert_allclose(out, small)
+    assert postprocess.blend(big, prev, prev2, offset, True, cos15, 0.5, n_rot, out, np.zeros(8))
+    # Half of the 40 degree jump is left after one frame (decay 0.5), and half of the value jump.
+    assert np.degrees(2 * np.arccos(abs(out[0]))) == pytest.approx(20.0, abs=1e-6)
+    assert out[4] == pytest.approx(0.5)
+    assert not postprocess.blend(big, out, prev, offset, False, cos15, 0.5, n_rot, out.copy(), np.zeros(8))

@@ -1,0 +1,205 @@
+"""The Reconstructor: posterior, robustness over long and broken input, behaviour
+changes, no allocation per frame, and the evaluate command on real takes."""
+
+import json
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from gaitcast.cli import main as cli
+from gaitcast.models.hmm import HierarchicalModel
+from gaitcast.models.runtime import Reconstructor, RuntimeConfig
+from gaitcast.models.samples import resolve_bvh, resolve_model
+from gaitcast.models.training import TrainConfig, prepare_take
+
+
+@pytest.fixture(scope="module")
+def default_model():
+    return HierarchicalModel.load(resolve_model("default"))
+
+
+@pytest.fixture(scope="module")
+def walk_and_run(fixtures):
+    walk, _ = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig())
+    run, _ = prepare_take(str(fixtures / "bandai_run.bvh"), 1, TrainConfig())
+    return walk, run
+
+
+@pytest.mark.parametrize("variant", ["online", "window"])
+def test_posteriors_sum_to_one_and_poses_are_unit_quaternions(small_model, walk_and_run, variant):
+    model, _ = small_model
+    rec = Reconstructor(model, RuntimeConfig(variant=variant, window=5))
+    for y in walk_and_run[0].y[:60]:
+        pose = rec.step(y)
+        assert rec._alpha.sum() == pytest.approx(1.0)
+        assert pose.phase_posterior.sum() == pytest.approx(1.0)
+        assert np.linalg.norm(pose.rotations, axis=1) == pytest.approx(np.ones(rec.num_joints))
+        assert 0.0 <= pose.confidence <= 1.0 and np.all((pose.contacts >= 0) & (pose.contacts <= 1))
+
+
+def test_an_hour_of_input_with_dropouts_stays_finite_and_recovers(small_model, walk_and_run):
+    """108,000 frames (an hour at 30 Hz) of real features with noise, runs of zeros
+    (a sensor that reads nothing) and NaN frames (no data)."""
+    model, _ = small_model
+    seed = 11
+    rng = np.random.default_rng(seed)
+    walk = walk_and_run[0].y
+    rec = Reconstructor(model)
+    n = 108_000
+    bad = 0
+    for t in range(n):
+        y = walk[t % len(walk)] + 0.2 * rng.normal(size=walk.shape[1])
+        if t % 9000 < 90:
+            y = np.zeros_like(y)  # a 3 s dropout every 5 minutes
+        elif t % 7919 == 0:
+            y = np.full_like(y, np.nan)
+        pose = rec.step(y)
+        if not (np.isfinite(pose.rotations).all() and np.isfinite(pose.root_position).all() and np.isfinite(rec._alpha).all()):
+            bad += 1
+    assert bad == 0, f"seed {seed}"
+    # After the hour, clean input is followed again: confidence back up.
+    for y in walk[:60]:
+        pose = rec.step(y)
+    assert pose.confidence > 0.5
+
+
+def test_a_dropout_is_survived_and_followed_by_recovery(default_model, walk_and_run):
+    walk = walk_and_run[0].y
+    rec = Reconstructor(default_model)
+    for y in walk[:60]:
+        rec.step(y)
+    before = rec.step(walk[60]).confidence
+    for _ in range(90):
+        pose = rec.step(np.zeros(walk.shape[1]))
+        assert np.isfinite(pose.rotations).all()
+    dropped = pose.confidence
+    for y in walk[61:121]:
+        pose = rec.step(y)
+    assert dropped < 0.5 * before < pose.confidence + 0.5 * before
+    assert pose.confidence > 0.5
+
+
+def test_a_walk_to_run_change_mid_stride_is_followed_within_half_a_second(default_model, walk_and_run):
+    walk, run = walk_and_run
+    # Cut the walk mid-stride (between two right heel strikes) and splice a run in.
+    strides = [s for s in walk.segments if s.behaviour == "walk" and s.phase == 4]
+    cut = strides[len(strides) // 2].start
+    y = np.concatenate((walk.y[:cut], run.y[5:]))  # the run fixture is 40 frames (1.3 s)
+    rec = Reconstructor(default_model)
+    behaviours = default_model.meta["behaviours"]
+    phase_beh = [behaviours[b] for b in default_model.arrays["phase_behaviour"]]
+    leading = []
+    for t, yt in enumerate(y):
+        post = rec.step(yt).phase_posterior
+        mass = {}
+        for p, b in zip(post, phase_beh):
+            mass[b] = mass.get(b, 0.0) + p
+        leading.append(max(mass, key=mass.get))
+    assert leading[cut - 5 : cut].count("walk") >= 4  # walking before the cut
+    first_run = next(t for t in range(cut, len(y)) if leading[t] == "run")
+    assert first_run - cut <= 15, f"run recognised {first_run - cut} frames after the change"
+    # The fixture's complete running cycles end at its last run segment; after it the take slows.
+    end = cut + max(seg.stop for seg in run.segments if seg.behaviour == "run") - 5
+    settled = leading[cut + 15 : end]  # from half a second after the change
+    assert len(settled) >= 5 and settled.count("run") >= 0.8 * len(settled), f"after the change: {leading[cut:]}"
+
+
+@pytest.mark.parametrize("config", [RuntimeConfig(), RuntimeConfig(foot_cleanup=True, blend_half_life=0.1), RuntimeConfig(variant="window", window=5)], ids=["online", "cleanup-blend", "window"])
+def test_a_step_allocates_no_arrays(default_model, walk_and_run, config):
+    """The peak of everything allocated during 100 steps, above what was live
+    before: a Pose object and a few floats each step (about 1.4 kB), no array
+    buffers (the smallest, the K candidates' poses, is 6 kB)."""
+    rec = Reconstructor(default_model, config)
+    rec.warm_up()
+    walk = walk_and_run[0].y
+    for t in range(10):
+        rec.step(walk[t], 0.01 * t)
+    tracemalloc.start()
+    try:
+        base, _ = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        for t in range(10, 110):
+            rec.step(walk[t], 0.01 * t)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak - base < 2048, f"{peak - base} bytes allocated at the peak of a step"
+
+
+def test_evaluate_reports_model_and_baselines_on_the_same_frames(small_model, fixtures, tmp_path, capsys):
+    """A model of the walk and the run, evaluated on them: the JSON shape, the
+    metric keys and the joint groups; the baselines find the training takes."""
+    model, _ = small_model
+    path = tmp_path / "small.gcm"
+    model.save(str(path))
+    walk = resolve_bvh("sample:walk")
+    run = str(fixtures / "bandai_run.bvh")
+    # Its training takes are not beside the evaluated file: a clear error.
+    assert cli(["evaluate", "--model", str(path), "--bvh", walk, "--json"]) != 0
+    assert "the baselines need them" in capsys.readouterr().err
+    code = cli(["evaluate", "--model", str(path), "--bvh", walk, run, "--json", "--no-baselines", "--label", r"^(\w+?)_", "--plot", str(tmp_path / "plots")])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["frames"] == report["overall"]["frames"] > 100
+    for key in ("mpjpe_cm", "mpjpe_heading_cm", "angle_deg", "jitter", "root_speed_error", "phase_agreement", "confidence", "by_group"):
+        assert key in report["overall"], key
+    assert set(report["overall"]["by_group"]) == {"legs", "spine_head", "arms", "hands"}
+    assert sum(v["frames"] for v in report["by_label"].values()) == report["frames"]
+    assert 0 < report["overall"]["mpjpe_cm"] < 30
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [f"{label}.png" for label in sorted(report["by_label"])]
+
+
+def test_evaluate_with_baselines(fixtures, tmp_path, capsys):
+    """Train with a validation take so the baselines can be chosen, then evaluate."""
+    src = fixtures / "bandai_run.bvh"
+    walk = resolve_bvh("sample:walk")
+    for name in ("run_a_001.bvh", "run_b_002.bvh"):
+        (tmp_path / name).write_bytes(src.read_bytes())
+    (tmp_path / "walk_003.bvh").write_bytes(open(walk, "rb").read())
+    model_path = tmp_path / "m.gcm"
+    assert cli(["train", "--bvh", *[str(tmp_path / n) for n in ("run_a_001.bvh", "run_b_002.bvh", "walk_003.bvh")], "-o", str(model_path), "--holdout", "0.34", "--json"]) == 0
+    capsys.readouterr()
+    assert cli(["evaluate", "--model", str(model_path), "--bvh", str(tmp_path / "walk_003.bvh"), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report["baselines"]) == {"nearest_neighbour", "knn_blend", "mean_pose"}
+    for b in report["baselines"].values():
+        assert b["overall"]["frames"] == report["frames"]
+        assert b["overall"]["mpjpe_cm"] > 0
+    assert report["baseline_choice"]["nearest_neighbour"]["k"] == 1
+
+
+def test_evaluate_refuses_a_bad_label_and_a_missing_file(capsys):
+    assert cli(["evaluate", "--bvh", "x.bvh", "--label", "(", "--no-baselines"]) == 78
+    assert "not a regular expression" in capsys.readouterr().err
+    assert cli(["evaluate", "--bvh", "/nonexistent/take.bvh", "--no-baselines"]) != 0
+    assert "take.bvh" in capsys.readouterr().err
+
+
+def test_heading_filter_removes_the_drift_of_biased_yaw_deltas():
+    """A body turning at 0.5 rad/s, its predicted yaw deltas 10 % too small; the
+    sensor's yaw says the truth (plus an unknown offset the filter learns)."""
+    from gaitcast.models.runtime import HeadingFilter
+
+    truth = 0.5 / 30 * np.arange(600)
+    sensor = truth + 1.234  # the sensor's world has another zero
+    rel = np.zeros(600)  # the shin points where the body does
+    integrate_only, fused = HeadingFilter(gain=0.0), HeadingFilter(gain=0.15)
+    for f in (integrate_only, fused):
+        f.reset(truth[0])
+        for t in range(600):
+            h = f.step(0.9 * 0.5 / 30, sensor[t], np.cos(rel[t]), np.sin(rel[t]))
+        f.final = h
+    assert abs(integrate_only.final - truth[-1]) > 0.9  # 10 % of 20 s at 0.5 rad/s: 1 rad
+    assert abs(fused.final - truth[-1]) < 0.05
+
+
+def test_a_tiled_model_is_consistent_and_behaves_like_the_original(small_model, walk_and_run):
+    model, _ = small_model
+    big = model.tiled(3)
+    assert big.inconsistency() is None and big.num_states == 3 * model.num_states
+    a, b = Reconstructor(model), Reconstructor(big)
+    for y in walk_and_run[0].y[:40]:
+        pa, pb = a.step(y), b.step(y)
+    # Three identical copies split the mass evenly: the same phase posterior.
+    np.testing.assert_allclose(pa.phase_posterior, pb.phase_posterior, atol=1e-9)
