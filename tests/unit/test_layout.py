@@ -42,3 +42,18 @@ def test_bundled_sample_is_installed():
 
     assert "walk" in sample_names()
     assert Path(resolve_bvh("sample:walk")).stat().st_size > 100_000
+
+
+def test_numba_caches_in_the_user_cache_not_in_site_packages(tmp_path):
+    """Importing gaitcast points numba's cache at $XDG_CACHE_HOME/gaitcast/numba
+    unless NUMBA_CACHE_DIR is set (a subprocess: the environment is read once)."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import gaitcast, os; print(os.environ['NUMBA_CACHE_DIR'])"
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    out = subprocess.run([sys.executable, "-c", code], env=dict(env, XDG_CACHE_HOME=str(tmp_path)), capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == str(tmp_path / "gaitcast" / "numba") and (tmp_path / "gaitcast" / "numba").is_dir()
+    out = subprocess.run([sys.executable, "-c", code], env=dict(env, NUMBA_CACHE_DIR=str(tmp_path / "mine")), capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == str(tmp_path / "mine")
