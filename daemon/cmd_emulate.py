@@ -30,7 +30,6 @@ import os
 import select
 import signal
 import socket
-import sys
 import tempfile
 import time
 import tty

@@ -1,5 +1,4 @@
 import numpy as np
-import pytest
 
 from gaitcast.models import quat
 from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_features, pose_features
