@@ -46,16 +46,15 @@ import numpy as np
 from gaitcast.errors import DataError, ModelError
 from gaitcast.models import quat
 from gaitcast.models.bvh import read_bvh
-from gaitcast.models.contacts import ContactThresholds
-from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_features, pose_features, stream_yaw
+from gaitcast.models.features import FRAME_RATE
 from gaitcast.models.hmm import HierarchicalModel
 from gaitcast.models.joint_map import detect_joint_map
 from gaitcast.models.progress import progress
 from gaitcast.models.runtime import PoseColumns, Reconstructor, RootMotion, RuntimeConfig, phase_names
-from gaitcast.models.segmentation import PHASES, SegmentationConfig, segment_motion
+from gaitcast.models.segmentation import PHASES
 from gaitcast.models.skeleton import Skeleton
-from gaitcast.models.training import file_sha256, pose_columns
-from gaitcast.models.virtual_imu import NoiseModel, SensorPlacement, synthesize_imu
+from gaitcast.models.training import TrainConfig, file_sha256, take_signals
+from gaitcast.models.virtual_imu import NoiseModel
 
 DEFAULT_LABEL = r"^(.*?)_?\d*$"
 """The file name (without extension) up to a trailing number."""
@@ -147,9 +146,9 @@ def find_training_files(model: HierarchicalModel, search_dirs: list[str], which:
     return found
 
 
-def _model_layout(model: HierarchicalModel, pf, feet_down: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """Pose features of a take in the model's layout and hemispheres, (F, X)."""
-    x = pose_columns(pf, feet_down, yaw)
+def _model_layout(model: HierarchicalModel, x: np.ndarray) -> np.ndarray:
+    """A take's pose features (:func:`pose_columns`) in the model's layout and
+    hemispheres, (F, X)."""
     pf_meta = model.meta["pose_features"]
     x = x[:, : sum(v for k, v in pf_meta.items() if k != "order")]  # older models store fewer columns
     ref = model.arrays["rotation_reference"].astype(np.float64)
@@ -164,28 +163,14 @@ def prepare(model: HierarchicalModel, path: str, *, label: str, frame_time: floa
     if list(motion.skeleton.names) != list(model.meta["skeleton"]["names"]):
         raise DataError(f"{path}: its skeleton is not the model's ({len(motion.skeleton.names)} joints vs {len(model.meta['skeleton']['names'])})")
     jm = detect_joint_map(motion.skeleton, motion.source)
-    pf = pose_features(motion, jm)
-    n = len(pf.heading)
-    sensor = model.meta["sensor"]
-    placement = SensorPlacement(**{k: tuple(v) if isinstance(v, list) else v for k, v in sensor["placement"].items()})
-    features = ImuFeatureConfig(gravity_direction=bool(model.meta["imu_features"].get("gravity_direction", False)))
-    stream = synthesize_imu(motion, joint_map=jm, placement=placement, noise=NoiseModel.level(noise, misalign_deg=misalign, seed=seed), rate=float(sensor["native_rate_hz"]))
-    _, y = imu_features(stream, features, n_frames=n)
-    seg = segment_motion(motion, jm, segmentation_config(model))
-    yaw = stream_yaw(stream, n)
-    behaviours, phase_idx = seg.phase_per_frame()
+    sig = take_signals(motion, jm, TrainConfig.of_model(model), NoiseModel.level(noise, misalign_deg=misalign, seed=seed))
+    n = len(sig.y)
+    behaviours, phase_idx = sig.segmentation.phase_per_frame()
     names = [f"{b}/{PHASES[b][p]}" if b not in (None, "stand") else None for b, p in zip(behaviours, phase_idx)]
     names = (names + [None] * n)[:n]
     motion30 = motion.resample(FRAME_RATE)
     rot_g, pos_g = motion30.forward_kinematics()
-    return TakeData(path, label, y, yaw, _model_layout(model, pf, seg.feet_down(n), yaw), motion30.skeleton, motion30.translations[:n], rot_g[:n], pos_g[:n], pf.heading[:n], names)
-
-
-def segmentation_config(model: HierarchicalModel) -> SegmentationConfig:
-    """The segmentation settings the model was trained with (defaults if it does not say)."""
-    stored = dict(model.meta.get("segmentation") or {})
-    contacts = ContactThresholds(**stored.pop("contacts", {}))
-    return SegmentationConfig(contacts=contacts, **stored)
+    return TakeData(path, label, sig.y, sig.yaw, _model_layout(model, sig.x), motion30.skeleton, motion30.translations[:n], rot_g[:n], pos_g[:n], sig.pose.heading[:n], names)
 
 
 def run_model(model: HierarchicalModel, take: TakeData, config: RuntimeConfig) -> Prediction:
@@ -426,11 +411,9 @@ def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = Ev
         val_paths = find_training_files(model, dirs, "validation_files")
         if not train_paths or not val_paths:
             raise ModelError("the model records no training or validation takes: the baselines cannot be built (--no-baselines)")
-        # The database as the model's training saw it (noise level, mount variety).
-        noise = model.meta["sensor"].get("training_noise", "low")
-        misalign = float(model.meta["sensor"].get("training_noise_parameters", {}).get("misalign_deg", 0.0))
-        train = _prepare_all(model, train_paths, config, "baseline database", 0, noise, misalign, show_progress)
-        val = _prepare_all(model, val_paths, config, "baseline validation", 20_000, noise, misalign, show_progress)
+        trained = TrainConfig.of_model(model)  # the database as training saw it: noise level, mount variety
+        train = _prepare_all(model, train_paths, config, "baseline database", 0, trained.noise, trained.misalign_deg, show_progress)
+        val = _prepare_all(model, val_paths, config, "baseline validation", 20_000, trained.noise, trained.misalign_deg, show_progress)
         scale = model.arrays["emission_sigma"].astype(np.float64)
         chosen = _choose_baselines(train, val, groups, hips, columns, scale, config.runtime)
         mean_x = mean_features(train, n_rot)

@@ -293,7 +293,6 @@ class ForwardPlan:
     per_phase: np.ndarray  # (P,) segments in each phase
     per_behaviour: np.ndarray  # (B,) segments in each behaviour
 
-
     def kernel_args(self) -> tuple[np.ndarray, ...]:
         """The arrays :func:`gaitcast.models.kernels.predict` takes, in its order,
         contiguous (int64 indices, float64 shares)."""

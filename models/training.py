@@ -26,7 +26,8 @@ import numpy as np
 from gaitcast import __version__
 from gaitcast.models import quat
 from gaitcast.models.bvh import read_bvh
-from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_features, pose_features, stream_yaw
+from gaitcast.models.contacts import ContactThresholds
+from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, PoseFeatures, imu_features, pose_features, stream_yaw
 from gaitcast.models.hmm import (
     PAPER_TRANSITIONS,
     HierarchicalModel,
@@ -37,10 +38,11 @@ from gaitcast.models.hmm import (
     forward_plan,
     forward_step,
 )
-from gaitcast.models.joint_map import detect_joint_map
+from gaitcast.models.joint_map import JointMap, detect_joint_map
 from gaitcast.models.progress import progress
 from gaitcast.models.registration import heading_free_positions, register
-from gaitcast.models.segmentation import PHASES, SegmentationConfig, segment_motion
+from gaitcast.models.segmentation import PHASES, Segmentation, SegmentationConfig, segment_motion
+from gaitcast.models.skeleton import Motion
 from gaitcast.models.virtual_imu import NoiseModel, SensorPlacement, synthesize_imu
 
 BEHAVIOURS = ("walk", "turn-left", "turn-right", "run", "stand", "jump", "hop")
@@ -66,6 +68,22 @@ class TrainConfig:
     holdout: float = 0.1
     seed: int = 0
     validation_frames: int = 1500
+
+    @classmethod
+    def of_model(cls, model: HierarchicalModel) -> TrainConfig:
+        """How a model's takes were synthesised and segmented, from its meta (what
+        evaluating it must repeat); defaults for what an older model does not say."""
+        meta, sensor = model.meta, model.meta["sensor"]
+        stored = dict(meta.get("segmentation") or {})
+        contacts = ContactThresholds(**stored.pop("contacts", {}))
+        return cls(
+            native_rate=float(sensor["native_rate_hz"]),
+            noise=sensor.get("training_noise", "low"),
+            misalign_deg=float(sensor.get("training_noise_parameters", {}).get("misalign_deg", 0.0)),
+            features=ImuFeatureConfig(gravity_direction=bool(meta["imu_features"].get("gravity_direction", False))),
+            placement=SensorPlacement(**{k: tuple(v) if isinstance(v, list) else v for k, v in sensor["placement"].items()}),
+            segmentation=SegmentationConfig(contacts=contacts, **stored),
+        )
 
 
 @dataclass
@@ -97,25 +115,44 @@ def file_sha256(path: str) -> str:
     return h.hexdigest()
 
 
+@dataclass
+class TakeSignals:
+    """One take at 30 Hz as training and evaluation both see it."""
+
+    pose: PoseFeatures
+    y: np.ndarray  # (F, D) IMU features
+    yaw: np.ndarray  # (F,) the sensor's yaw, radians
+    segmentation: Segmentation
+    x: np.ndarray  # (F, X) stored pose features (:func:`pose_columns`)
+
+
+def take_signals(motion: Motion, joint_map: JointMap, config: TrainConfig, noise: NoiseModel) -> TakeSignals:
+    """Pose features, the virtual shin IMU (synthesised at the native rate with
+    ``noise``, decimated to 30 Hz), the sensor's yaw and the segmentation of a take."""
+    pf = pose_features(motion, joint_map)
+    n = len(pf.heading)
+    stream = synthesize_imu(motion, joint_map=joint_map, placement=config.placement, noise=noise, rate=config.native_rate)
+    _, y = imu_features(stream, config.features, n_frames=n)
+    seg = segment_motion(motion, joint_map, config.segmentation)
+    yaw = stream_yaw(stream, n)
+    return TakeSignals(pf, y, yaw, seg, pose_columns(pf, seg.feet_down(n), yaw))
+
+
 def prepare_take(path: str, index: int, config: TrainConfig) -> tuple[Take, object]:
     """Features, IMU and segmentation of one take; returns (take, skeleton)."""
     motion = read_bvh(path)
     jm = detect_joint_map(motion.skeleton, motion.source)
-    pf = pose_features(motion, jm)
-    n = len(pf.heading)
     noise = NoiseModel.level(config.noise, misalign_deg=config.misalign_deg, seed=config.seed * 100_003 + index)
-    stream = synthesize_imu(motion, joint_map=jm, placement=config.placement, noise=noise, rate=config.native_rate)
-    _, y = imu_features(stream, config.features, n_frames=n)
-    seg = segment_motion(motion, jm, config.segmentation)
-    x = pose_columns(pf, seg.feet_down(n), stream_yaw(stream, n))
+    sig = take_signals(motion, jm, config, noise)
+    n = len(sig.y)
     motion30 = motion.resample(FRAME_RATE)
     _, pos = motion30.forward_kinematics()
-    shape = heading_free_positions(pos, jm.joint("hips"), pf.heading)
-    take = Take(path, x, y, shape, jm.scheme, [s for s in seg.segments if s.stop <= n and len(s) >= 1])
+    shape = heading_free_positions(pos, jm.joint("hips"), sig.pose.heading)
+    take = Take(path, sig.x, sig.y, shape, jm.scheme, [s for s in sig.segmentation.segments if s.stop <= n and len(s) >= 1])
     return take, motion.skeleton
 
 
-def pose_columns(pf, feet_down: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+def pose_columns(pf: PoseFeatures, feet_down: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """The stored pose features of a take (F, X), in the order the model's
     ``pose_features`` meta states.
 
