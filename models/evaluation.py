@@ -173,9 +173,8 @@ def prepare(model: HierarchicalModel, path: str, *, label: str, frame_time: floa
     return TakeData(path, label, sig.y, sig.yaw, _model_layout(model, sig.x), motion30.skeleton, motion30.translations[:n], rot_g[:n], pos_g[:n], sig.pose.heading[:n], names)
 
 
-def run_model(model: HierarchicalModel, take: TakeData, config: RuntimeConfig) -> Prediction:
-    """The reconstructor over one take, anchored to the take's first frame."""
-    rec = Reconstructor(model, config)
+def run_model(rec: Reconstructor, take: TakeData) -> Prediction:
+    """The reconstructor over one take, reset and anchored to the take's first frame."""
     hips = rec.hips
     rec.reset(take.truth_pos[0, hips], float(take.heading[0]))
     n = len(take.y)
@@ -399,8 +398,9 @@ def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = Ev
     n_rot = columns.root_delta
     takes = _prepare_all(model, paths, config, "preparing takes", 10_000, config.noise, config.misalign, show_progress)
     parts, predictions = [], {}
+    rec = Reconstructor(model, config.runtime)  # built once: reset per take
     for take in progress(takes, desc="reconstructing", unit="take", enabled=show_progress):
-        pred = run_model(model, take, config.runtime)
+        pred = run_model(rec, take)
         predictions[take.path] = pred
         parts.append((take.label, score(take, pred, groups, hips)))
     report = {"model": model_name, "sha256": model.sha256, "frames": sum(len(t.y) for t in takes), **_report(parts)}
