@@ -58,10 +58,14 @@ def test_an_hour_of_input_with_dropouts_stays_finite_and_recovers(small_model, w
         if not (np.isfinite(pose.rotations).all() and np.isfinite(pose.root_position).all() and np.isfinite(rec._alpha).all()):
             bad += 1
     assert bad == 0, f"seed {seed}"
-    # After the hour, clean input is followed again: confidence back up.
-    for y in walk[:60]:
-        pose = rec.step(y)
-    assert pose.confidence > 0.5
+    # After the hour, 4 s of clean walking (frames the model explains: the take's
+    # first second is before its first modelled cycle) are followed again: the
+    # hour is forgotten, the pose is a fresh reconstructor's, confidence is back up.
+    fresh = Reconstructor(model)
+    for y in walk[60:180]:
+        pose, expected = rec.step(y), fresh.step(y)
+    assert np.abs(np.abs((pose.rotations * expected.rotations).sum(axis=1)) - 1.0).max() < 1e-6
+    assert pose.confidence > 0.5 and expected.confidence > 0.5
 
 
 def test_a_dropout_is_survived_and_followed_by_recovery(default_model, walk_and_run):
