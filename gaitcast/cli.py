@@ -25,6 +25,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("gaitcast.models.cmd_bench", "per-frame inference latency by model size, warm-up, memory"),
     "imu": ("gaitcast.daemon.cmd_imu", "read a 3-Space sensor: live 30 Hz IMU features and driver counters"),
     "emulate": ("gaitcast.daemon.cmd_emulate", "emulate a 3-Space sensor on a pty or TCP port, with fault injection"),
+    "run": ("gaitcast.daemon.cmd_run", "the daemon: sensor -> 30 Hz poses -> ZeroMQ (wire protocol v1)"),
+    "tap": ("gaitcast.clients.cmd_tap", "subscribe to daemons and print their frames (live table or JSON lines)"),
+    "record": ("gaitcast.clients.cmd_record", "record a daemon's pose stream to a BVH file"),
+    "view": ("gaitcast.clients.cmd_view", "draw the live skeleton in a browser (page on 127.0.0.1)"),
+    "demo": ("gaitcast.cmd_demo", "emulator -> daemon -> viewer on the bundled model and take"),
 }
 
 
@@ -71,6 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"gaitcast: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
+    return run_command(name, rest)
+
+
+def run_command(name: str, rest: list[str]) -> int:
+    """Run sub-command ``name`` with its arguments; returns the exit code."""
     configure_logging()
     module = importlib.import_module(COMMANDS[name][0])
     try:

@@ -428,6 +428,11 @@ class Reconstructor:
         self._offset[:] = 0.0
         self._offset[0 : self.n_rot : 4] = 1.0
 
+    def forget(self) -> None:
+        """Forget the belief (the prior again) but keep the root where it is
+        (after the sensor went silent: the gait is unknown, the place is not)."""
+        self.reset(self._root.position.copy(), self._root.heading)
+
     def warm_up(self) -> None:
         """Compile (or load from numba's cache) the kernels this configuration
         uses, by three steps on the model's own mean features, then reset to the

@@ -50,38 +50,56 @@ def serial_url(request) -> str:
     return url
 
 
-class Emulator:
-    """``gaitcast emulate`` as a real subprocess; ``url`` is the device it printed."""
+class GaitcastProcess:
+    """A ``gaitcast`` sub-command as a real subprocess, started once its first
+    stdout line (the emulator's device, the daemon's endpoint) has arrived.
+    Its stderr goes to a file, so a chatty process never blocks on a full pipe."""
 
-    def __init__(self, *args: str, timeout: float = 30.0) -> None:
+    def __init__(self, *args: str, timeout: float = 60.0, env: dict | None = None) -> None:
+        import tempfile
+
+        self._err = tempfile.TemporaryFile(mode="w+")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "gaitcast", "emulate", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
+            [sys.executable, "-m", "gaitcast", *args], stdout=subprocess.PIPE, stderr=self._err, text=True,
+            env=None if env is None else {**os.environ, **env},
         )
         deadline = time.monotonic() + timeout
-        self.url = ""
-        while not self.url and self.process.poll() is None:
+        self.first_line = ""
+        while not self.first_line and self.process.poll() is None:
             left = deadline - time.monotonic()
             if left <= 0 or not select.select([self.process.stdout], [], [], left)[0]:
                 break
-            self.url = self.process.stdout.readline().strip()
-        if not self.url:
-            self.stop()
-            raise RuntimeError(f"emulator did not start: {self.stderr}")
+            self.first_line = self.process.stdout.readline().strip()
         self.stderr = ""
+        if not self.first_line:
+            self.stop()
+            raise RuntimeError(f"gaitcast {args[0]} did not start: {self.stderr}")
 
-    def stop(self) -> dict:
-        """Terminate; return the stats it logged."""
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGTERM, wait; returns the exit code (and keeps ``stderr``)."""
         if self.process.poll() is None:
             self.process.terminate()
         try:
-            _, self.stderr = self.process.communicate(timeout=10)
+            self.process.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             self.process.kill()
-            _, self.stderr = self.process.communicate()
-        for line in reversed((self.stderr or "").splitlines()):
+            self.process.wait()
+        self._err.seek(0)
+        self.stderr = self._err.read()
+        return self.process.returncode
+
+
+class Emulator(GaitcastProcess):
+    """``gaitcast emulate``; ``url`` is the device it printed."""
+
+    def __init__(self, *args: str, timeout: float = 30.0) -> None:
+        super().__init__("emulate", *args, timeout=timeout)
+        self.url = self.first_line
+
+    def stop(self) -> dict:
+        """Terminate; return the stats it logged."""
+        super().stop()
+        for line in reversed(self.stderr.splitlines()):
             if "emulator stats " in line:
                 return json.loads(line.split("emulator stats ", 1)[1])
         return {}
@@ -100,6 +118,43 @@ def emulator():
     yield start
     for e in started:
         e.stop()
+
+
+class Stack:
+    """Emulator -> daemon, both real processes; ``endpoint`` is where the daemon
+    publishes (a free port on 127.0.0.1)."""
+
+    def __init__(self, emulator_args: tuple = (), daemon_args: tuple = ()) -> None:
+        self.emulator = Emulator(*emulator_args)
+        try:
+            self.daemon = GaitcastProcess(
+                "run", "--serial-url", self.emulator.url, "--bind", "tcp://127.0.0.1:*", "--subject", "ped01", *daemon_args,
+            )
+        except Exception:
+            self.emulator.stop()
+            raise
+        self.endpoint = self.daemon.first_line.split(" ", 1)[1]
+
+    def stop(self) -> int:
+        """Stop both; returns the daemon's exit code."""
+        code = self.daemon.stop()
+        self.emulator.stop()
+        return code
+
+
+@pytest.fixture
+def stack():
+    """Start ``stack(emulator_args=(...), daemon_args=(...))``; stopped after the test."""
+    started: list[Stack] = []
+
+    def start(emulator_args: tuple = (), daemon_args: tuple = ()) -> Stack:
+        s = Stack(emulator_args, daemon_args)
+        started.append(s)
+        return s
+
+    yield start
+    for s in started:
+        s.stop()
 
 
 def _data_dir() -> Path:

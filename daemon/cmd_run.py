@@ -1,0 +1,75 @@
+"""``gaitcast run`` (and ``gaitcastd``): the daemon.
+
+Reads a 3-Space sensor, reconstructs the full-body pose at 30 Hz and publishes it
+as wire protocol v1 (``protocol/SPEC.md``) on ZeroMQ. Configuration: a TOML file
+(``--config``, see ``deploy/gaitcast.example.toml``) and the overrides below.
+``--check-config`` prints the effective configuration and exits (78 if invalid).
+SIGTERM or SIGINT stops it within a second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+
+from gaitcast.argtypes import positive_float
+from gaitcast.daemon.config import load_config, to_toml
+from gaitcast.daemon.service import Daemon
+
+log = logging.getLogger(__name__)
+
+
+def build_parser(prog: str = "gaitcast run") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", help="TOML configuration file")
+    p.add_argument("--serial-url", help="sensor's pyserial URL (overrides sensor.url)")
+    p.add_argument("--model", help="model file, or 'default' for the bundled one (overrides model.path)")
+    p.add_argument("--subject", help="subject id in topics (overrides subject)")
+    p.add_argument("--bind", action="append", help="ZeroMQ endpoint to publish on; repeat for several (overrides publish.bind)")
+    p.add_argument("--rate", type=positive_float, help="sensor's native rate, Hz (overrides sensor.rate_hz)")
+    p.add_argument("--check-config", action="store_true", help="print the effective configuration (TOML, or JSON with --json) and exit")
+    p.add_argument("--json", action="store_true", help="with --check-config: JSON instead of TOML")
+    p.add_argument("--duration", type=positive_float, help="stop after this many seconds (tests, benchmarks)")
+    return p
+
+
+def overrides(args: argparse.Namespace) -> dict:
+    """The command line's overrides as dotted config keys."""
+    pairs = {"sensor.url": args.serial_url, "model.path": args.model, "subject": args.subject, "publish.bind": args.bind, "sensor.rate_hz": args.rate}
+    return {k: v for k, v in pairs.items() if v is not None}
+
+
+def main(argv: list[str] | None = None, prog: str = "gaitcast run") -> int:
+    args = build_parser(prog).parse_args(argv)
+    config = load_config(args.config, overrides(args))
+    if args.check_config:
+        print(json.dumps(config.as_dict(), indent=2) if args.json else to_toml(config), end="" if not args.json else "\n")
+        return 0
+    daemon = Daemon(config)
+
+    def on_signal(signum: int, frame) -> None:
+        log.info("signal %s: stopping", signal.Signals(signum).name)
+        daemon.stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        endpoints = daemon.start()
+        # One line on stdout per endpoint, for scripts and tests to read the port.
+        for endpoint in endpoints:
+            print(f"publishing {endpoint}", flush=True)
+        daemon.run(args.duration)
+    finally:
+        daemon.close()
+    log.info("stopped after %d frames", daemon.frames)
+    return 0
+
+
+def gaitcastd() -> int:
+    """Entry point of ``gaitcastd`` (the same as ``gaitcast run``, for units)."""
+    from gaitcast.cli import run_command
+
+    return run_command("run", sys.argv[1:])

@@ -1,0 +1,138 @@
+"""Sensor samples -> 30 Hz frames -> poses: the part of the daemon that does not
+touch sockets (replay of a recording uses it too).
+
+Each sample is pushed into the decimator on its own, so a frame knows exactly
+which sample's arrival completed it: the host receive time of that sample is the
+frame's capture time, the start of the latency the daemon reports.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from gaitcast.daemon.sensor import ImuSample
+from gaitcast.models.decimate import Decimator
+from gaitcast.models.features import FRAME_RATE, imu_frame_features, imu_sample_channels, sensor_forward, sensor_yaw
+from gaitcast.models.hmm import HierarchicalModel
+from gaitcast.models.runtime import Pose, Reconstructor, RuntimeConfig
+from gaitcast.models.training import TrainConfig
+from gaitcast.protocol.wire import FLAG_LOW_CONFIDENCE, FLAG_NO_SAMPLES, FLAG_RESET
+
+LOW_CONFIDENCE = 0.3
+MAX_GAP_S = 0.5
+"""A longer silence of the sensor (in its own time) restarts the frames and the
+reconstructor's belief instead of filling the gap with empty frames."""
+
+
+@dataclass
+class Frame:
+    """One reconstructed 30 Hz frame.
+
+    Attributes
+    ----------
+    seq : int
+        Frame number since the pipeline started (contiguous, no gaps).
+    sensor_time : float
+        The frame's label on the sensor's clock, seconds.
+    capture_ns : int
+        Host monotonic ns at which the sample that completed the frame was read.
+    samples : int
+        Sensor samples averaged into the frame (0: none arrived in its bin).
+    features : ndarray, shape (D,)
+        The frame's IMU features (a view, valid until the next frame).
+    pose : Pose
+        The reconstruction (views into the reconstructor's buffers).
+    flags : int
+        ``FLAG_*`` bits of the wire protocol.
+    epoch : int
+        Resets so far (start, long sensor silence, heading reset).
+    inference_ns : int
+        Time the reconstructor took for this frame.
+    """
+
+    seq: int
+    sensor_time: float
+    capture_ns: int
+    samples: int
+    features: np.ndarray
+    pose: Pose
+    flags: int
+    epoch: int
+    inference_ns: int
+
+
+class Pipeline:
+    """Decimation, features and reconstruction of one sensor's stream.
+
+    Parameters
+    ----------
+    model : HierarchicalModel
+    runtime : RuntimeConfig
+    """
+
+    def __init__(self, model: HierarchicalModel, runtime: RuntimeConfig | None = None) -> None:
+        self.model = model
+        self.features = TrainConfig.of_model(model).features
+        self.reconstructor = Reconstructor(model, runtime or RuntimeConfig())
+        self._c = self.features.sample_channels
+        # Decimated together: the feature channels, then the sensor's forward axis
+        # (whose 30 Hz mean gives the yaw that keeps the heading from drifting).
+        self.decimator = Decimator(self._c + 3, FRAME_RATE, max_gap=MAX_GAP_S)
+        self._row = np.zeros((1, self._c + 3))
+        self._t = np.zeros(1)
+        self._y = np.full(self._c, np.nan)
+        self.seq = 0
+        self.epoch = 0
+        self._reset_pending = True
+        self._discontinuities = 0
+        self.empty_frames = 0
+        """Frames whose bin held no sample."""
+
+    def warm_up(self) -> None:
+        """Compile or load the kernels before the first sample (see Reconstructor.warm_up)."""
+        self.reconstructor.warm_up()
+        imu_frame_features(np.zeros((1, self._c)), self.features)
+
+    def reset(self) -> None:
+        """Forget the belief and re-anchor the root where it is now (the next
+        frame carries ``FLAG_RESET`` and a new epoch)."""
+        self.reconstructor.forget()
+        self._reset_pending = True
+
+    def push(self, sample: ImuSample) -> list[Frame]:
+        """Add one sample; return the frames its arrival completed (usually none or
+        one; more after a short gap, each of the empty ones flagged)."""
+        row = self._row
+        row[0, : self._c] = imu_sample_channels(sample.accel[None], sample.gyro[None], sample.quat[None], self.features)[0]
+        row[0, self._c :] = sensor_forward(sample.quat[None])[0]
+        self._t[0] = sample.sensor_time
+        out = self.decimator.push(self._t, row)
+        if self.decimator.discontinuities != self._discontinuities:
+            self._discontinuities = self.decimator.discontinuities
+            self.reset()
+        return [self._frame(out.times[i], out.values[i], int(out.counts[i]), sample.receive_ns) for i in range(len(out))]
+
+    def _frame(self, t: float, values: np.ndarray, count: int, capture_ns: int) -> Frame:
+        flags = 0
+        if self._reset_pending:
+            flags |= FLAG_RESET
+            self.epoch += 1 if self.seq else 0
+            self._reset_pending = False
+        started = time.perf_counter_ns()
+        if count:
+            y = imu_frame_features(values[None, : self._c], self.features)[0]
+            yaw = float(sensor_yaw(values[None, self._c :])[0])
+        else:
+            flags |= FLAG_NO_SAMPLES
+            self.empty_frames += 1
+            y, yaw = self._y, float("nan")
+        pose = self.reconstructor.step(y, yaw)
+        took = time.perf_counter_ns() - started
+        if pose.confidence < LOW_CONFIDENCE:
+            flags |= FLAG_LOW_CONFIDENCE
+        frame = Frame(self.seq, float(t), capture_ns, count, y, pose, flags, self.epoch, took)
+        self.seq += 1
+        return frame

@@ -1,0 +1,107 @@
+"""The daemon's ZeroMQ side: one XPUB socket, wire protocol v1.
+
+XPUB rather than PUB because it hears subscriptions: every new subscription gets
+the ``meta`` message at once (``XPUB_VERBOSER`` passes each subscribe and
+unsubscribe up, not only a topic's first), so a late joiner never waits for the
+once-a-second copy.
+
+Never blocking on a slow subscriber is ZeroMQ's PUB behaviour: each subscriber has
+its own queue of ``send_hwm`` messages, and when a queue is full the messages for
+that subscriber alone are dropped (it sees a gap in ``seq``; the others are not
+affected, the daemon's memory stays bounded). ``send`` uses ``NOBLOCK``, so even a
+misbehaving transport cannot stall the tick; an ``EAGAIN`` is counted as
+``send_dropped``.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import zmq
+
+from gaitcast.errors import ConfigError
+from gaitcast.protocol import wire
+
+log = logging.getLogger(__name__)
+
+
+class Publisher:
+    """Bind an XPUB socket and publish v1 messages of one subject.
+
+    Parameters
+    ----------
+    subject : str
+    endpoints : list of str
+        ZeroMQ endpoints to bind (``tcp://127.0.0.1:*`` picks a free port).
+    meta : dict
+        The ``meta`` fields (sent on every subscription and by :meth:`send_meta`).
+    send_hwm : int
+        Per-subscriber queue limit, messages.
+    context : zmq.Context, optional
+
+    Attributes
+    ----------
+    endpoints : list of str
+        What was actually bound (ports resolved).
+    subscriptions : int
+        Live subscriptions (subscribes minus unsubscribes heard).
+    send_dropped : int
+        Messages ``send`` could not queue at all.
+    """
+
+    def __init__(self, subject: str, endpoints: list[str], meta: dict[str, Any], send_hwm: int = 300, context: zmq.Context | None = None) -> None:
+        self.subject = wire.check_subject(subject)
+        self.meta = meta
+        self.subscriptions = 0
+        self.send_dropped = 0
+        self.sent = 0
+        self._ctx = context or zmq.Context.instance()
+        self.socket = self._ctx.socket(zmq.XPUB)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        self.socket.setsockopt(zmq.SNDHWM, send_hwm)
+        self.socket.setsockopt(zmq.XPUB_VERBOSER, 1)
+        self.endpoints: list[str] = []
+        try:
+            for endpoint in endpoints:
+                self.socket.bind(endpoint)
+                self.endpoints.append(self.socket.getsockopt_string(zmq.LAST_ENDPOINT))
+        except zmq.ZMQError as e:
+            self.socket.close(0)
+            raise ConfigError(f"cannot bind {endpoint}: {e}") from None
+
+    def poll_subscriptions(self) -> int:
+        """Read subscription messages (never blocks); send ``meta`` if any arrived.
+        Returns how many new subscriptions were heard."""
+        new = 0
+        while True:
+            try:
+                msg = self.socket.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+            if not msg:
+                continue
+            if msg[0] == 1:
+                new += 1
+                self.subscriptions += 1
+            elif msg[0] == 0:
+                self.subscriptions = max(0, self.subscriptions - 1)
+        if new:
+            self.send_meta()
+        return new
+
+    def send(self, kind: str, fields: dict[str, Any]) -> bool:
+        """Publish one message; False (and counted) if ZeroMQ could not take it."""
+        try:
+            self.socket.send_multipart(wire.encode(self.subject, kind, fields), zmq.NOBLOCK, copy=False)
+        except zmq.Again:
+            self.send_dropped += 1
+            return False
+        self.sent += 1
+        return True
+
+    def send_meta(self) -> None:
+        self.send("meta", self.meta)
+
+    def close(self) -> None:
+        self.socket.close(0)
