@@ -30,6 +30,7 @@ from gaitcast.models.features import FRAME_RATE
 from gaitcast.models.hmm import HierarchicalModel
 from gaitcast.models.runtime import phase_names
 from gaitcast.models.samples import resolve_model
+from gaitcast.protocol import wire
 from gaitcast.protocol.wire import pack_floats
 
 log = logging.getLogger(__name__)
@@ -56,6 +57,7 @@ def meta_fields(model: HierarchicalModel, model_spec: str, subject: str, session
         "model_hash": model.sha256,
         "imu_features": features,
         "licence": model.meta.get("licence", ""),
+        **{k: wire.FIELDS["meta"][k] for k in ("axes", "rotation", "root_delta_frame")},
     }
 
 

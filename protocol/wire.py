@@ -102,6 +102,7 @@ FIELDS: dict[str, dict[str, Any]] = {
         "parents": REQUIRED,
         "offsets": REQUIRED,
         "phases": REQUIRED,
+        "root": 0,
         "daemon_version": "",
         "host": "",
         "sensor_serial": "",
@@ -111,7 +112,7 @@ FIELDS: dict[str, dict[str, Any]] = {
         "axes": {"up": "+Y", "forward": "+Z", "left": "+X", "handedness": "right", "units": "m"},
         "rotation": {"space": "local", "order": "wxyz", "convention": "child = parent * local, about the rest offsets"},
         "root_delta_frame": "heading",
-        "t_ns": 0,
+        "licence": "",
     },
     "pose": {
         "v": REQUIRED,

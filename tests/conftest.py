@@ -9,15 +9,12 @@ from __future__ import annotations
 
 import json
 import os
-import select
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from gaitcast.children import Child
 from gaitcast.models import quat
 from gaitcast.models.skeleton import Motion, Skeleton
 
@@ -50,51 +47,12 @@ def serial_url(request) -> str:
     return url
 
 
-class GaitcastProcess:
-    """A ``gaitcast`` sub-command as a real subprocess, started once its first
-    stdout line (the emulator's device, the daemon's endpoint) has arrived.
-    Its stderr goes to a file, so a chatty process never blocks on a full pipe."""
-
-    def __init__(self, *args: str, timeout: float = 60.0, env: dict | None = None) -> None:
-        import tempfile
-
-        self._err = tempfile.TemporaryFile(mode="w+")
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "gaitcast", *args], stdout=subprocess.PIPE, stderr=self._err, text=True,
-            env=None if env is None else {**os.environ, **env},
-        )
-        deadline = time.monotonic() + timeout
-        self.first_line = ""
-        while not self.first_line and self.process.poll() is None:
-            left = deadline - time.monotonic()
-            if left <= 0 or not select.select([self.process.stdout], [], [], left)[0]:
-                break
-            self.first_line = self.process.stdout.readline().strip()
-        self.stderr = ""
-        if not self.first_line:
-            self.stop()
-            raise RuntimeError(f"gaitcast {args[0]} did not start: {self.stderr}")
-
-    def stop(self, timeout: float = 10.0) -> int:
-        """SIGTERM, wait; returns the exit code (and keeps ``stderr``)."""
-        if self.process.poll() is None:
-            self.process.terminate()
-        try:
-            self.process.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
-        self._err.seek(0)
-        self.stderr = self._err.read()
-        return self.process.returncode
-
-
-class Emulator(GaitcastProcess):
-    """``gaitcast emulate``; ``url`` is the device it printed."""
+class Emulator(Child):
+    """``gaitcast emulate`` as a real subprocess; ``url`` is the device it printed."""
 
     def __init__(self, *args: str, timeout: float = 30.0) -> None:
-        super().__init__("emulate", *args, timeout=timeout)
-        self.url = self.first_line
+        super().__init__("emulate", list(args), timeout=timeout)
+        self.url = self.line
 
     def stop(self) -> dict:
         """Terminate; return the stats it logged."""
@@ -127,13 +85,11 @@ class Stack:
     def __init__(self, emulator_args: tuple = (), daemon_args: tuple = ()) -> None:
         self.emulator = Emulator(*emulator_args)
         try:
-            self.daemon = GaitcastProcess(
-                "run", "--serial-url", self.emulator.url, "--bind", "tcp://127.0.0.1:*", "--subject", "ped01", *daemon_args,
-            )
+            self.daemon = Child("run", ["--serial-url", self.emulator.url, "--bind", "tcp://127.0.0.1:*", "--subject", "ped01", *daemon_args])
         except Exception:
             self.emulator.stop()
             raise
-        self.endpoint = self.daemon.first_line.split(" ", 1)[1]
+        self.endpoint = self.daemon.line.split(" ", 1)[1]
 
     def stop(self) -> int:
         """Stop both; returns the daemon's exit code."""
@@ -213,7 +169,6 @@ _JOINTS = [
 
 
 def make_skeleton() -> Skeleton:
-    n = len(_JOINTS)
     channels = tuple(
         ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation") if p < 0 else ("Zrotation", "Xrotation", "Yrotation")
         for _, p, _ in _JOINTS

@@ -13,6 +13,8 @@ def _imports(folder: Path, package: str) -> set[str]:
     ``from pkg import name`` counted as ``pkg.name`` too."""
     names = set()
     for path in folder.rglob("*.py"):
+        if "node_modules" in path.parts:  # the JavaScript client's installed packages
+            continue
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Import):
                 names.update(a.name for a in node.names)
@@ -32,7 +34,10 @@ def test_models_never_imports_daemon_or_clients():
 
 
 def test_clients_and_protocol_import_without_numba_or_scipy():
-    code = "import sys, gaitcast.clients, gaitcast.protocol, gaitcast.cli; bad = {'numba', 'scipy'} & set(sys.modules); assert not bad, bad"
+    code = (
+        "import sys, gaitcast.clients, gaitcast.protocol, gaitcast.cli, gaitcast.clients.subscriber, gaitcast.clients.cmd_tap, gaitcast.protocol.wire; "
+        "bad = {'numba', 'scipy', 'numpy'} & set(sys.modules); assert not bad, bad"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
 
@@ -57,3 +62,10 @@ def test_numba_caches_in_the_user_cache_not_in_site_packages(tmp_path):
     assert out.stdout.strip() == str(tmp_path / "gaitcast" / "numba") and (tmp_path / "gaitcast" / "numba").is_dir()
     out = subprocess.run([sys.executable, "-c", code], env=dict(env, NUMBA_CACHE_DIR=str(tmp_path / "mine")), capture_output=True, text=True, check=True)
     assert out.stdout.strip() == str(tmp_path / "mine")
+
+
+def test_clients_depend_on_protocol_only():
+    import gaitcast.clients
+
+    imported = _imports(Path(gaitcast.clients.__file__).parent, "gaitcast.clients")
+    assert not {n for n in imported if n.startswith(("gaitcast.models", "gaitcast.daemon"))}

@@ -1,0 +1,72 @@
+"""``gaitcast`` sub-commands as child processes (the demo's emulator, daemon and
+viewer; the tests' too)."""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+from gaitcast.errors import GaitcastError
+
+
+class Child:
+    """``gaitcast <name> <args>`` in a subprocess, ready once it has printed its first
+    stdout line (the emulator's device, the daemon's endpoint, the viewer's URL).
+    Its stderr goes to a file, so a chatty child never blocks on a full pipe.
+
+    Parameters
+    ----------
+    name : str
+        Sub-command.
+    args : list of str
+    timeout : float
+        Seconds to wait for the first line (a cold numba cache compiles first).
+    env : dict, optional
+        Extra environment variables.
+
+    Raises
+    ------
+    GaitcastError
+        It exited or stayed silent; the message carries the end of its stderr.
+    """
+
+    def __init__(self, name: str, args: list[str], timeout: float = 120.0, env: dict[str, str] | None = None) -> None:
+        self.name = name
+        self._log = tempfile.TemporaryFile(mode="w+")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "gaitcast", name, *args], stdout=subprocess.PIPE, stderr=self._log, text=True,
+            env=None if env is None else {**os.environ, **env},
+        )
+        self.stderr = ""
+        deadline = time.monotonic() + timeout
+        self.line = ""
+        while not self.line and self.process.poll() is None and time.monotonic() < deadline:
+            if select.select([self.process.stdout], [], [], 0.2)[0]:
+                self.line = self.process.stdout.readline().strip()
+        if not self.line:
+            self.stop()
+            raise GaitcastError(f"gaitcast {name} did not start:\n{self.tail()}")
+
+    def tail(self, lines: int = 15) -> str:
+        """The last lines of its stderr so far."""
+        self._log.seek(0)
+        return "".join(self._log.readlines()[-lines:])
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGTERM, wait (kill after ``timeout`` s); returns the exit code and keeps
+        the whole stderr in ``stderr``."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        self._log.seek(0)
+        self.stderr = self._log.read()
+        return self.process.returncode
