@@ -14,7 +14,7 @@ import signal
 import sys
 import time
 
-from gaitcast.argtypes import positive_float
+from gaitcast.argtypes import positive_float, positive_int, subject_id
 from gaitcast.clients.subscriber import PoseFrame, Subscriber
 from gaitcast.protocol.wire import Message
 
@@ -22,8 +22,8 @@ from gaitcast.protocol.wire import Message
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gaitcast tap", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--endpoint", action="append", help="daemon or broker endpoint; repeat for several (default tcp://127.0.0.1:5555)")
-    p.add_argument("--subject", help="only this subject")
-    p.add_argument("--count", type=int, help="stop after this many poses")
+    p.add_argument("--subject", type=subject_id, help="only this subject")
+    p.add_argument("--count", type=positive_int, help="stop after this many poses")
     p.add_argument("--duration", type=positive_float, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="one JSON object per pose on stdout")
     return p

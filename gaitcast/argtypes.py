@@ -25,3 +25,36 @@ def probability(text: str) -> float:
     if not 0.0 <= value < 1.0:
         raise argparse.ArgumentTypeError(f"a probability in [0, 1), got {text}")
     return value
+
+
+def positive_int(text: str) -> int:
+    """A whole number > 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return value
+
+
+def port(text: str) -> int:
+    """A TCP port, 0 (pick a free one) to 65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a port in 0..65535, got {text}")
+    return value
+
+
+def subject_id(text: str) -> str:
+    """A subject id of the wire protocol (``ped07``)."""
+    from gaitcast.errors import ProtocolError
+    from gaitcast.protocol.wire import check_subject
+
+    try:
+        return check_subject(text)
+    except ProtocolError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None

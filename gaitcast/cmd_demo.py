@@ -19,7 +19,7 @@ import signal
 import sys
 import time
 
-from gaitcast.argtypes import positive_float
+from gaitcast.argtypes import port, positive_float
 from gaitcast.children import Child
 from gaitcast.errors import GaitcastError
 
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="default", help="model file (default: the bundled one)")
     p.add_argument("--duration", type=positive_float, help="stop after this many seconds (default: at Ctrl-C)")
     p.add_argument("--headless", action="store_true", help="no viewer")
-    p.add_argument("--port", type=int, default=8080, help="viewer port on 127.0.0.1 (default 8080; 0: a free one)")
+    p.add_argument("--port", type=port, default=8080, help="viewer port on 127.0.0.1 (default 8080; 0: a free one)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     return p
 
