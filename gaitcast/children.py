@@ -39,7 +39,9 @@ class Child:
         self.name = name
         self._log = tempfile.TemporaryFile(mode="w+")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "gaitcast", name, *args], stdout=subprocess.PIPE, stderr=self._log, text=True,
+            # -P: never import from the current directory (run from a checkout, its
+            # gaitcast/ folder would shadow the installed package's sub-packages).
+            [sys.executable, "-P", "-m", "gaitcast", name, *args], stdout=subprocess.PIPE, stderr=self._log, text=True,
             env=None if env is None else {**os.environ, **env},
         )
         self.stderr = ""
