@@ -26,13 +26,12 @@ import time
 import zmq
 
 from gaitcast.children import Child
+from gaitcast.cmd_demo import percentile
 from gaitcast.protocol import wire
 
 
 def percentiles(values: list[float]) -> dict[str, float]:
-    s = sorted(values)
-    pick = lambda q: s[min(len(s) - 1, int(round(q * (len(s) - 1))))]  # noqa: E731
-    return {"p50": round(pick(0.5), 3), "p99": round(pick(0.99), 3), "max": round(s[-1], 3), "n": len(s)}
+    return {"p50": round(percentile(values, 50), 3), "p99": round(percentile(values, 99), 3), "max": round(max(values), 3), "n": len(values)}
 
 
 def run(subscribers: int, seconds: float) -> dict:

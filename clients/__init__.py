@@ -1,5 +1,5 @@
-"""Subscriber library and client tools (tap, record, view, broker).
-
-Nothing here yet: it arrives with the end-to-end daemon issue. Clients import only
-:mod:`gaitcast.protocol`, never numba.
+"""Client side: the subscriber library (:mod:`~gaitcast.clients.subscriber`),
+``gaitcast tap``, ``record`` (BVH) and ``view`` (browser), and a JavaScript example
+in ``js/``. Clients import only :mod:`gaitcast.protocol`, never numba (the
+subscriber and ``tap`` not even numpy).
 """

@@ -41,7 +41,7 @@ import signal
 import time
 from typing import Any
 
-from gaitcast.argtypes import positive_float, positive_int
+from gaitcast.argtypes import positive_float, positive_int, subject_id
 from gaitcast.errors import ConfigError, DataError, GaitcastError
 
 log = logging.getLogger(__name__)
@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gaitcast record", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("-o", "--output", help="BVH file to write")
     p.add_argument("--endpoint", action="append", help=f"daemon or broker endpoint; repeat for several (default {DEFAULT_ENDPOINT})")
-    p.add_argument("--subject", help="subject to record (default: the first one seen)")
+    p.add_argument("--subject", type=subject_id, help="subject to record (default: the first one seen)")
     p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds of motion")
     p.add_argument("--frames", type=positive_int, metavar="N", help="stop after N frames")
     p.add_argument("--timeout", type=positive_float, default=10.0, metavar="S",
@@ -200,12 +200,19 @@ def recover(partial: str, out: str, force: bool = False) -> dict[str, Any]:
         raise DataError(f"{partial}: no MOTION section (not a BVH, or cut in its header)") from None
     if len(lines) < motion + 3 or not lines[motion + 2].startswith("Frame Time:"):
         raise DataError(f"{partial}: cut in its MOTION header")
-    frame_time = lines[motion + 2].split()[2]
+    try:
+        frame_time = lines[motion + 2].split()[2]
+        float(frame_time)
+    except (IndexError, ValueError):
+        raise DataError(f"{partial}:{motion + 3}: bad Frame Time line {lines[motion + 2]!r}") from None
     n_channels = 0
-    for line in lines[:motion]:
+    for number, line in enumerate(lines[:motion], 1):
         tokens = line.split()
         if tokens and tokens[0] == "CHANNELS":
-            n_channels += int(tokens[1])
+            try:
+                n_channels += int(tokens[1])
+            except (IndexError, ValueError):
+                raise DataError(f"{partial}:{number}: bad CHANNELS line {line.strip()!r}") from None
     good: list[str] = []
     for line in lines[motion + 3:]:
         tokens = line.split()
@@ -376,17 +383,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.output:
         raise ConfigError("-o/--output: the BVH file to write")
-    if args.subject is not None:
-        from gaitcast.protocol.wire import check_subject
-
-        try:
-            check_subject(args.subject)
-        except GaitcastError as e:
-            raise ConfigError(f"--subject: {e}") from None
     out = args.output
     _check_output(out, args.force)
-
-    import zmq
 
     from gaitcast.clients.subscriber import PoseFrame, Subscriber
 
@@ -394,9 +392,9 @@ def main(argv: list[str] | None = None) -> int:
     partial = PartialFile(out + ".partial", args.force)
     try:
         sub = Subscriber(endpoints, subject=args.subject)
-    except zmq.ZMQError as e:
+    except GaitcastError:
         partial.discard()
-        raise ConfigError(f"--endpoint {' '.join(endpoints)}: {e}") from None
+        raise
     rec = Recorder(args, partial)
     stop = []
 

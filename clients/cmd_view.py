@@ -51,7 +51,6 @@ from importlib import resources
 from typing import Any
 from urllib.parse import urlsplit
 
-import zmq
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
@@ -260,10 +259,7 @@ class Bridge:
         self._stop = threading.Event()
         self._on_error: Callable[[], None] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        try:
-            self.subscriber = Subscriber(endpoints, subject)
-        except zmq.ZMQError as e:
-            raise ConfigError(f"cannot subscribe to {', '.join(endpoints)}: {e}") from None
+        self.subscriber = Subscriber(endpoints, subject)
         self._thread = threading.Thread(target=self._read, name="view-subscriber", daemon=True)
 
     # -- ZeroMQ side (its own thread) --
@@ -280,6 +276,9 @@ class Bridge:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        if self._thread.is_alive():  # its socket is still in use: leave it to the process's exit
+            log.warning("the subscriber thread did not stop within 2 s")
+            return
         self.subscriber.close()
 
     def _read(self) -> None:

@@ -30,7 +30,7 @@ from typing import Any
 
 import zmq
 
-from gaitcast.errors import ProtocolError
+from gaitcast.errors import ConfigError, GaitcastError, ProtocolError
 from gaitcast.protocol import wire
 
 log = logging.getLogger(__name__)
@@ -62,6 +62,7 @@ class Skeleton:
     root: int
     phases: list[str]
     meta: dict[str, Any]
+    session: str = ""
 
     @classmethod
     def from_meta(cls, meta: wire.Message) -> Skeleton:
@@ -74,7 +75,7 @@ class Skeleton:
         root = int(f.get("root", 0))
         if not 0 <= root < len(joints):
             raise ProtocolError(f"meta of {meta.subject}: root {root} out of range")
-        return cls(joints, parents, offsets, root, list(f["phases"]), f)
+        return cls(joints, parents, offsets, root, list(f["phases"]), f, f["session"])
 
 
 @dataclass
@@ -169,6 +170,13 @@ class Subscriber:
     rcvhwm : int
         Messages queued here before ZeroMQ drops (a reader that falls behind sees
         gaps, it never stalls the daemon).
+
+    Raises
+    ------
+    ConfigError
+        An endpoint ZeroMQ cannot parse (``localhost:5555`` without ``tcp://``).
+    ProtocolError
+        A bad subject id.
     """
 
     def __init__(self, endpoints: str | list[str], subject: str | None = None, context: zmq.Context | None = None, rcvhwm: int = 1000) -> None:
@@ -181,9 +189,16 @@ class Subscriber:
         self.socket.setsockopt(zmq.RCVHWM, rcvhwm)
         self.socket.setsockopt(zmq.RECONNECT_IVL, 100)
         self.socket.setsockopt(zmq.RECONNECT_IVL_MAX, 2000)
-        self.socket.setsockopt(zmq.SUBSCRIBE, wire.subject_prefix(subject))
-        for endpoint in self.endpoints:
-            self.socket.connect(endpoint)
+        try:
+            self.socket.setsockopt(zmq.SUBSCRIBE, wire.subject_prefix(subject))
+            for endpoint in self.endpoints:
+                try:
+                    self.socket.connect(endpoint)
+                except zmq.ZMQError as e:
+                    raise ConfigError(f"cannot connect to {endpoint!r}: {e}") from None
+        except GaitcastError:
+            self.socket.close(0)
+            raise
         self._poller = zmq.Poller()
         self._poller.register(self.socket, zmq.POLLIN)
 
@@ -236,7 +251,11 @@ class Subscriber:
                 return msg
             if msg.kind != "pose":
                 return msg
-            if src.skeleton is None:
+            session = msg.fields["session"]
+            if src.skeleton is None or (session and session != src.skeleton.session):
+                # No meta yet, or only a previous run's (a restarted daemon's first
+                # poses can overtake its meta): that skeleton may not be this one.
+                # A pose without a session (an older daemon) goes with what we have.
                 self.counters.before_meta += 1
                 return None
             wire.pose_struct_check(msg, len(src.skeleton.joints))
@@ -293,9 +312,9 @@ class Subscriber:
 
     def latest(self, wait: float = 0.0) -> dict[str, PoseFrame]:
         """Latest-only mode for game loops: everything queued is read, and the
-        newest frame per subject returned (waits up to ``wait`` s for the first)."""
+        newest frame per subject returned (waits up to ``wait`` s for a first pose)."""
         newest: dict[str, PoseFrame] = {}
-        out = self.receive(wait) if wait > 0 else None
+        out = next(self.frames(timeout=wait, count=1), None) if wait > 0 else None
         while True:
             if isinstance(out, PoseFrame):
                 newest[out.subject] = out

@@ -52,6 +52,8 @@ def main(argv: list[str] | None = None, prog: str = "gaitcast run") -> int:
 
     def on_signal(signum: int, frame) -> None:
         log.info("signal %s: stopping", signal.Signals(signum).name)
+        if not daemon.running:
+            raise SystemExit(0)  # still starting (a cold kernel compile takes seconds): stop now
         daemon.stop()
 
     signal.signal(signal.SIGTERM, on_signal)

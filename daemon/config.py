@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import tomllib
+import types
 import typing
 from dataclasses import dataclass, field
 from typing import Any
@@ -49,7 +50,7 @@ class PublishConfig:
     ``*`` picks a free one, printed at start)."""
     send_hwm: int = 300
     """Messages queued per subscriber before ZeroMQ drops for that subscriber
-    (10 s of poses at 30 Hz with ``imu`` on): bounds the daemon's memory."""
+    (5 s of poses and imu messages at 30 Hz): bounds the daemon's memory."""
     imu: bool = True
     """Also publish each frame's IMU features (``<subject>/imu``)."""
     meta_interval_s: float = 1.0
@@ -82,7 +83,7 @@ def _convert(value: Any, kind: Any, where: str) -> Any:
     """``value`` checked against the annotation ``kind`` (str, int, float, bool,
     list[str], X | None, a dataclass)."""
     origin = typing.get_origin(kind)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType")):
+    if origin in (typing.Union, types.UnionType):
         options = typing.get_args(kind)
         errors = []
         for option in options:
@@ -161,6 +162,8 @@ def load_config(path: str | os.PathLike | None = None, overrides: dict[str, Any]
         *tables, key = dotted.split(".")
         for t in tables:
             node = node.setdefault(t, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"{path}: {t}: expected a table, got {type(node).__name__} (overriding {dotted})")
         node[key] = value
     where = str(path) if path is not None else "config"
     try:

@@ -19,12 +19,12 @@ from gaitcast.models.features import FRAME_RATE, imu_frame_features, imu_sample_
 from gaitcast.models.hmm import HierarchicalModel
 from gaitcast.models.runtime import Pose, Reconstructor, RuntimeConfig
 from gaitcast.models.training import TrainConfig
-from gaitcast.protocol.wire import FLAG_LOW_CONFIDENCE, FLAG_NO_SAMPLES, FLAG_RESET
+from gaitcast.protocol.wire import FLAG_LOW_CONFIDENCE, FLAG_NO_SAMPLES, FLAG_RESET, LOW_CONFIDENCE
 
-LOW_CONFIDENCE = 0.3
 MAX_GAP_S = 0.5
-"""A longer silence of the sensor (in its own time) restarts the frames and the
-reconstructor's belief instead of filling the gap with empty frames."""
+"""A longer silence of the sensor restarts the frames and the reconstructor's
+belief instead of filling the gap with empty frames (shorter ones are filled,
+each empty frame flagged)."""
 
 
 @dataclass
@@ -48,7 +48,7 @@ class Frame:
     flags : int
         ``FLAG_*`` bits of the wire protocol.
     epoch : int
-        Resets so far (start, long sensor silence, heading reset).
+        Resets so far (after the first frame: each sensor silence over 0.5 s).
     inference_ns : int
         Time the reconstructor took for this frame.
     """
@@ -110,10 +110,19 @@ class Pipeline:
         row[0, self._c :] = sensor_forward(sample.quat[None])[0]
         self._t[0] = sample.sensor_time
         out = self.decimator.push(self._t, row)
+        # Bins closed by a discontinuity are from before the silence: stepped
+        # first, then the belief is reset for the first frame after it.
+        frames = [self._frame(out.times[i], out.values[i], int(out.counts[i]), sample.receive_ns) for i in range(len(out))]
         if self.decimator.discontinuities != self._discontinuities:
             self._discontinuities = self.decimator.discontinuities
             self.reset()
-        return [self._frame(out.times[i], out.values[i], int(out.counts[i]), sample.receive_ns) for i in range(len(out))]
+        return frames
+
+    def flush(self, now_ns: int) -> list[Frame]:
+        """Close the open bin now (the sensor went silent: its last frame should
+        not wait for the next sample, which may never come)."""
+        out = self.decimator.flush()
+        return [self._frame(out.times[i], out.values[i], int(out.counts[i]), now_ns) for i in range(len(out))]
 
     def _frame(self, t: float, values: np.ndarray, count: int, capture_ns: int) -> Frame:
         flags = 0

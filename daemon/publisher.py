@@ -20,7 +20,7 @@ from typing import Any
 
 import zmq
 
-from gaitcast.errors import ConfigError
+from gaitcast.errors import ConfigError, UnavailableError
 from gaitcast.protocol import wire
 
 log = logging.getLogger(__name__)
@@ -68,6 +68,8 @@ class Publisher:
                 self.endpoints.append(self.socket.getsockopt_string(zmq.LAST_ENDPOINT))
         except zmq.ZMQError as e:
             self.socket.close(0)
+            if e.errno == zmq.EADDRINUSE:
+                raise UnavailableError(f"cannot bind {endpoint}: {e} (another daemon on it?)") from None
             raise ConfigError(f"cannot bind {endpoint}: {e}") from None
 
     def poll_subscriptions(self) -> int:
@@ -97,6 +99,10 @@ class Publisher:
         except zmq.Again:
             self.send_dropped += 1
             return False
+        except zmq.ZMQError as e:  # not expected on a bound XPUB; counted, never fatal
+            self.send_dropped += 1
+            log.warning("send failed: %s", e)
+            return False
         self.sent += 1
         return True
 
@@ -104,4 +110,5 @@ class Publisher:
         self.send("meta", self.meta)
 
     def close(self) -> None:
-        self.socket.close(0)
+        """Close the socket, giving queued messages (the last status) 0.2 s to leave."""
+        self.socket.close(linger=200)

@@ -23,7 +23,8 @@ import numpy as np
 
 from gaitcast import __version__
 from gaitcast.daemon.config import DaemonConfig
-from gaitcast.daemon.pipeline import Frame, Pipeline
+from gaitcast.errors import ConfigError, ModelError
+from gaitcast.daemon.pipeline import MAX_GAP_S, Frame, Pipeline
 from gaitcast.daemon.publisher import Publisher
 from gaitcast.daemon.sensor import ThreeSpaceSensor
 from gaitcast.models.features import FRAME_RATE
@@ -102,6 +103,11 @@ class Daemon:
         self.latency_ms = Percentiles()
         self.inference_ms = Percentiles()
         self.frames = 0
+        self.errors = 0
+        """Unexpected errors survived by the loop (``status.errors``)."""
+        self.running = False
+        """True once :meth:`run` has started its loop."""
+        self._error_kinds: set[str] = set()
         self.started = time.monotonic()
 
     # --- start-up, in order ---
@@ -110,7 +116,11 @@ class Daemon:
         """Model load and kernel warm-up."""
         cfg = self.config
         t0 = time.monotonic()
-        self.model = HierarchicalModel.load(resolve_model(cfg.model.path))
+        try:
+            self.model = HierarchicalModel.load(resolve_model(cfg.model.path))
+        except ModelError as e:
+            # The model is configuration: exit 78, which the unit does not restart on.
+            raise ConfigError(f"model.path: {e}") from None
         log.info("model %s loaded: %d states, %s (%.1f s)", cfg.model.path, self.model.num_states, self.model.sha256[:12], time.monotonic() - t0)
         t0 = time.monotonic()
         self.pipeline = Pipeline(self.model, cfg.runtime)
@@ -155,13 +165,22 @@ class Daemon:
         next_status = now
         last = (now, 0, 0)  # time, samples, frames at the last status
         state = None
+        self.running = True
+        silent_after_ns = int(MAX_GAP_S * 1e9)
+        last_sample_ns = 0
         while not self._stop.is_set():
             now = time.monotonic()
             if duration is not None and now - self.started >= duration:
                 break
-            for sample in sensor.read(timeout=max(0.0, min(next_tick - now, TICK_S))):
-                for frame in pipe.push(sample):
-                    self._publish(frame)
+            samples = sensor.read(timeout=max(0.0, min(next_tick - now, TICK_S)))
+            for sample in samples:
+                self._guarded("processing a sample", lambda: [self._publish(f) for f in pipe.push(sample)])
+            if samples:
+                last_sample_ns = samples[-1].receive_ns
+            elif last_sample_ns and time.monotonic_ns() - last_sample_ns > silent_after_ns:
+                # The sensor went silent: publish its last frame now, not when (if) it is back.
+                self._guarded("closing the last frame", lambda: [self._publish(f) for f in pipe.flush(time.monotonic_ns())])
+                last_sample_ns = 0
             pub.poll_subscriptions()
             now = time.monotonic()
             if now >= next_tick:
@@ -182,6 +201,18 @@ class Daemon:
                 pub.send_meta()
                 pub.send("status", self.status(rates))
                 next_status = now + interval
+
+    def _guarded(self, what: str, work: Callable[[], object]) -> None:
+        """Run ``work``; an unexpected error is counted and logged (its first
+        occurrence of each kind with the traceback), and the daemon goes on."""
+        try:
+            work()
+        except Exception as e:
+            self.errors += 1
+            kind = f"{type(e).__name__} while {what}"
+            if kind not in self._error_kinds:
+                self._error_kinds.add(kind)
+                log.exception("%s (counted in status.errors; later ones of this kind are not logged)", kind)
 
     def _publish(self, frame: Frame) -> None:
         pose = frame.pose
@@ -231,6 +262,7 @@ class Daemon:
             "gaps": c.gaps,
             "reconnects": c.reconnects,
             "empty_frames": self.pipeline.empty_frames,
+            "errors": self.errors,
             "send_dropped": self.publisher.send_dropped,
             "inference_ms_p50": round(inf[0], 3),
             "inference_ms_p99": round(inf[1], 3),
@@ -241,10 +273,13 @@ class Daemon:
         }
 
     def close(self) -> None:
-        """Stop the sensor and close the socket (idempotent)."""
+        """Stop the sensor, publish a last ``status`` (state ``stopped``) and close
+        the socket (idempotent)."""
         if self.sensor is not None:
             if not self.sensor.stop(timeout=0.8):
                 log.warning("sensor thread did not stop within 0.8 s")
+            if self.publisher is not None:
+                self.publisher.send("status", dict(self.status(), state="stopped"))
             self.sensor = None
         if self.publisher is not None:
             self.publisher.close()

@@ -45,17 +45,23 @@ class Child:
             env=None if env is None else {**os.environ, **env},
         )
         self.stderr = ""
-        deadline = time.monotonic() + timeout
         self.line = ""
-        while not self.line and self.process.poll() is None and time.monotonic() < deadline:
-            if select.select([self.process.stdout], [], [], 0.2)[0]:
-                self.line = self.process.stdout.readline().strip()
+        try:
+            deadline = time.monotonic() + timeout
+            while not self.line and self.process.poll() is None and time.monotonic() < deadline:
+                if select.select([self.process.stdout], [], [], 0.2)[0]:
+                    self.line = self.process.stdout.readline().strip()
+        except BaseException:  # Ctrl-C while it starts: do not leave it running
+            self.stop()
+            raise
         if not self.line:
             self.stop()
             raise GaitcastError(f"gaitcast {name} did not start:\n{self.tail()}")
 
     def tail(self, lines: int = 15) -> str:
         """The last lines of its stderr so far."""
+        if self._log.closed:
+            return "".join(self.stderr.splitlines(keepends=True)[-lines:])
         self._log.seek(0)
         return "".join(self._log.readlines()[-lines:])
 
@@ -69,6 +75,9 @@ class Child:
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait()
-        self._log.seek(0)
-        self.stderr = self._log.read()
+        if not self._log.closed:
+            self._log.seek(0)
+            self.stderr = self._log.read()
+            self._log.close()
+        self.process.stdout.close()
         return self.process.returncode

@@ -34,7 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _percentile(values: list[float], q: float) -> float:
+def percentile(values: list[float], q: float) -> float:
+    """The nearest-rank ``q``-th percentile (0-100) of ``values`` (0 if empty)."""
     if not values:
         return 0.0
     s = sorted(values)
@@ -96,10 +97,10 @@ def main(argv: list[str] | None = None) -> int:
     summary = {
         "frames": frames,
         "rate_hz": round((frames - 1) / span, 2) if span > 0 else 0.0,
-        "latency_ms_p50": round(_percentile(latencies, 50), 3),
-        "latency_ms_p99": round(_percentile(latencies, 99), 3),
-        "daemon_latency_ms_p50": round(_percentile(daemon_latencies, 50), 3),
-        "daemon_latency_ms_p99": round(_percentile(daemon_latencies, 99), 3),
+        "latency_ms_p50": round(percentile(latencies, 50), 3),
+        "latency_ms_p99": round(percentile(latencies, 99), 3),
+        "daemon_latency_ms_p50": round(percentile(daemon_latencies, 50), 3),
+        "daemon_latency_ms_p99": round(percentile(daemon_latencies, 99), 3),
         "phases_seen": phases,
         "missed": missed,
         "confidence_mean": round(sum(confidences) / len(confidences), 3) if confidences else 0.0,

@@ -62,5 +62,12 @@ class DeviceError(GaitcastError, OSError):
     exit_code = 69
 
 
+class UnavailableError(GaitcastError, OSError):
+    """Something the daemon needs is busy right now (its port is in use): a later
+    retry may work (exit 69, EX_UNAVAILABLE, which the unit restarts on)."""
+
+    exit_code = 69
+
+
 class ProtocolError(GaitcastError, ValueError):
     """Bytes or messages that violate a wire or serial protocol."""

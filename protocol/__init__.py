@@ -1,6 +1,5 @@
-"""Wire format v1 (msgpack over ZeroMQ) and the 3-Space serial codec.
+"""Wire format v1 (:mod:`gaitcast.protocol.wire`, ``SPEC.md``: msgpack over
+ZeroMQ) and the 3-Space serial codec (:mod:`gaitcast.protocol.threespace`).
 
-Nothing here yet: the serial codec arrives with the sensor-path issue, the wire
-format with the end-to-end daemon issue. This package must stay importable without
-numba (clients depend on it).
+This package must stay importable without numba or numpy (clients depend on it).
 """

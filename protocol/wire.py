@@ -14,6 +14,7 @@ Arrays travel as little-endian float32 ``bin`` values; :func:`floats` and
 
 from __future__ import annotations
 
+import copy
 import re
 import sys
 from array import array
@@ -35,9 +36,11 @@ SUBJECT_PATTERN = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 FLAG_NO_SAMPLES = 1
 """No sensor sample fell in this frame's bin: the pose repeats the model's belief."""
 FLAG_LOW_CONFIDENCE = 2
-"""Confidence below 0.3: the model cannot explain the input well."""
+"""Confidence below :data:`LOW_CONFIDENCE`: the model cannot explain the input well."""
 FLAG_RESET = 4
-"""First frame after a reset (start, reconnect, heading reset): root re-anchored."""
+"""First frame after a reset (the start, a sensor silence over 0.5 s): the belief
+starts again, the root stays where it was."""
+LOW_CONFIDENCE = 0.3
 
 _LITTLE = sys.byteorder == "little"
 
@@ -157,6 +160,7 @@ FIELDS: dict[str, dict[str, Any]] = {
         "gaps": 0,
         "reconnects": 0,
         "empty_frames": 0,
+        "errors": 0,
         "send_dropped": 0,
         "inference_ms_p50": 0.0,
         "inference_ms_p99": 0.0,
@@ -166,6 +170,57 @@ FIELDS: dict[str, dict[str, Any]] = {
         "last_error": "",
     },
 }
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_list_of(v: Any, check) -> bool:
+    return isinstance(v, list) and all(check(x) for x in v)
+
+
+def _is_str(v: Any) -> bool:
+    return isinstance(v, str)
+
+
+def _is_vector3(v: Any) -> bool:
+    return isinstance(v, list) and len(v) == 3 and all(_is_number(x) for x in v)
+
+
+# Types of the required fields; an optional field's type is its default's.
+_REQUIRED_TYPES = {
+    "v": _is_int, "subject": _is_str, "session": _is_str, "rate_hz": _is_number, "state": _is_str, "seq": _is_int,
+    "joints": lambda v: _is_list_of(v, _is_str), "phases": lambda v: _is_list_of(v, _is_str),
+    "parents": lambda v: _is_list_of(v, _is_int), "offsets": lambda v: _is_list_of(v, _is_vector3),
+    "rot": lambda v: isinstance(v, (bytes, bytearray)), "features": lambda v: isinstance(v, (bytes, bytearray)),
+}
+
+
+def _type_ok(name: str, default: Any, value: Any) -> bool:
+    if default is REQUIRED:
+        return _REQUIRED_TYPES[name](value)
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if isinstance(default, int):
+        return _is_int(value)
+    if isinstance(default, float):
+        return _is_number(value)
+    if isinstance(default, str):
+        return isinstance(value, str)
+    if isinstance(default, bytes):
+        return isinstance(value, (bytes, bytearray))
+    if isinstance(default, dict):
+        return isinstance(value, dict)
+    if isinstance(default, list):  # numbers of a fixed count, or (empty default) names
+        if not default:
+            return _is_list_of(value, _is_str)
+        return isinstance(value, list) and len(value) == len(default) and all(_is_number(x) for x in value)
+    return True
 
 
 @dataclass
@@ -258,7 +313,11 @@ def decode(frames: list[bytes]) -> Message:
     missing = [k for k, d in spec.items() if d is REQUIRED and k not in payload]
     if missing:
         raise ProtocolError(f"{kind} message without {', '.join(missing)}")
-    fields = {k: d for k, d in spec.items() if d is not REQUIRED}
+    wrong = [k for k, v in payload.items() if k in spec and not _type_ok(k, spec[k], v)]
+    if wrong:
+        raise ProtocolError(f"{kind} message of {subject}: wrong type of {', '.join(f'{k} ({type(payload[k]).__name__})' for k in wrong)}")
+    # Defaults are copied: a client that edits a decoded list must not edit them.
+    fields = {k: copy.deepcopy(d) if isinstance(d, (list, dict)) else d for k, d in spec.items() if d is not REQUIRED}
     fields.update(payload)
     return Message(subject, kind, fields)
 

@@ -170,7 +170,11 @@ function handle(frames, opts) {
       return null;
     }
     if (kind !== "pose") return null; // imu and status: not used here
-    if (!src.skeleton) { // a pose can beat the first meta by a frame or two
+    // A pose can beat its daemon's meta by a frame or two (at the start, and after
+    // a restart, when the skeleton we hold is the previous run's): skip it. A pose
+    // without a session (an older daemon) goes with the skeleton we have.
+    const session = typeof fields.session === "string" ? fields.session : "";
+    if (!src.skeleton || (session && session !== src.skeleton.session)) {
       counters.beforeMeta++;
       return null;
     }

@@ -169,3 +169,15 @@ def test_meta_comes_with_every_subscription(stack):
                         assert out.fields["root"] == 1 and out.fields["v"] == wire.VERSION
                         break
     assert max(times) < 0.2, times  # the periodic copy alone: 0.5 s on average
+
+
+def test_a_port_in_use_exits_69_and_a_bad_model_78(stack, tmp_path):
+    s = stack()
+    busy = subprocess.run(
+        [sys.executable, "-m", "gaitcast", "run", "--serial-url", s.emulator.url, "--bind", s.endpoint], capture_output=True, text=True, timeout=120,
+    )
+    assert busy.returncode == 69 and "cannot bind" in busy.stderr and "Traceback" not in busy.stderr
+    broken = tmp_path / "broken.gcm"
+    broken.write_bytes(b"not a model")
+    bad = subprocess.run([sys.executable, "-m", "gaitcast", "run", "--model", str(broken)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 78 and "model.path" in bad.stderr and "Traceback" not in bad.stderr

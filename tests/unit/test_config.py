@@ -62,3 +62,8 @@ def test_to_toml_round_trip(tmp_path):
 
 def test_the_example_config_is_valid_and_shows_the_defaults(project_root):
     assert load_config(project_root / "deploy" / "gaitcast.example.toml") == load_config()
+
+
+def test_an_override_into_a_value_that_is_not_a_table(tmp_path):
+    with pytest.raises(ConfigError, match="sensor: expected a table"):
+        load_config(write(tmp_path, 'sensor = "x"\n'), {"sensor.url": "/dev/ttyACM0"})

@@ -161,6 +161,12 @@ def test_recover_rejects_what_is_not_a_recording(tmp_path):
         recover(str(path), str(tmp_path / "x.bvh"))
     with pytest.raises(ConfigError, match="cannot read"):
         recover(str(tmp_path / "missing.partial"), str(tmp_path / "y.bvh"))
+    path.write_text("HIERARCHY\nROOT A\n{\n  CHANNELS six Xposition\n}\nMOTION\nFrames: 1\nFrame Time: 0.0333\n")
+    with pytest.raises(DataError, match=r"x.partial:4: bad CHANNELS"):
+        recover(str(path), str(tmp_path / "x.bvh"))
+    path.write_text("HIERARCHY\nROOT A\n{\n  CHANNELS 1 Xposition\n}\nMOTION\nFrames: 1\nFrame Time:\n")
+    with pytest.raises(DataError, match=r"x.partial:8: bad Frame Time"):
+        recover(str(path), str(tmp_path / "x.bvh"))
 
 
 def test_left_over_partial_is_not_overwritten(tmp_path):
@@ -175,7 +181,6 @@ def test_left_over_partial_is_not_overwritten(tmp_path):
     ([], "-o/--output"),
     (["-o", "/nonexistent-folder/take.bvh"], "does not exist"),
     (["--recover", "x.partial", "--frames", "3"], "--recover takes only"),
-    (["-o", "t.bvh", "--subject", "bad subject"], "--subject"),
 ])
 def test_option_errors(argv, match, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -189,3 +194,9 @@ def test_existing_output_needs_force(tmp_path):
         cmd_record.main(["-o", str(tmp_path / "take.bvh")])
     with pytest.raises(ConfigError, match="is a directory"):
         cmd_record.main(["-o", str(tmp_path)])
+
+
+def test_a_bad_subject_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as e:
+        cmd_record.main(["-o", "t.bvh", "--subject", "bad subject"])
+    assert e.value.code == 2 and "subject id" in capsys.readouterr().err

@@ -7,7 +7,7 @@ import msgpack
 import pytest
 
 from gaitcast.clients.subscriber import PoseFrame, Skeleton, Subscriber
-from gaitcast.errors import ProtocolError
+from gaitcast.errors import ConfigError, ProtocolError
 from gaitcast.protocol import wire
 
 
@@ -77,6 +77,13 @@ def test_encode_decode_round_trip_and_required_fields():
         ([b"gaitcast/ped07/pose", msgpack.packb([1, 2])], "not a map"),
         ([b"gaitcast/ped07/pose", msgpack.packb({"seq": 1, "rot": b""})], "version None"),
         ([b"gaitcast/ped07/pose", msgpack.packb({"v": 1, "seq": 1})], "without rot"),
+        ([b"gaitcast/ped07/pose", msgpack.packb({"v": 1, "seq": "1", "rot": b""})], r"wrong type of seq \(str\)"),
+        ([b"gaitcast/ped07/pose", msgpack.packb({"v": 1, "seq": 1, "rot": b"", "root_position": [1.0, 2.0]})], "wrong type of root_position"),
+        ([b"gaitcast/ped07/pose", msgpack.packb({"v": 1, "seq": 1, "rot": b"", "confidence": "high", "flags": 1.5})], "confidence .*flags"),
+        ([b"gaitcast/ped07/meta", msgpack.packb({"v": 1, "subject": "ped07", "session": "s", "rate_hz": 30.0, "joints": 5,
+                                                  "parents": [-1], "offsets": [[0, 0, 0]], "phases": []})], "wrong type of joints"),
+        ([b"gaitcast/ped07/meta", msgpack.packb({"v": 1, "subject": "ped07", "session": "s", "rate_hz": 30.0, "joints": ["a"],
+                                                  "parents": [-1], "offsets": [[0, 0, "a"]], "phases": []})], "wrong type of offsets"),
     ],
 )
 def test_malformed_messages(frames, problem):
@@ -101,7 +108,22 @@ def test_subscriber_counts_and_skips_bad_messages_without_raising(v1):
         frame = sub._handle([v1["pose"][0], msgpack.packb(later)])
         assert frame.missed == 2 and sub.counters.missed == 2
         restarted = dict(later, session="another", seq=0)
+        assert sub._handle([v1["pose"][0], msgpack.packb(restarted)]) is None  # the old run's skeleton is not used
+        assert sub.counters.before_meta == 2
+        meta = msgpack.unpackb(v1["meta"][1])
+        sub._handle([v1["meta"][0], msgpack.packb(dict(meta, session="another"))])
         frame = sub._handle([v1["pose"][0], msgpack.packb(restarted)])
         assert frame.missed == 0 and sub.counters.restarts == 1
     finally:
         sub.close()
+
+
+def test_decoded_defaults_are_copies(v1):
+    first = wire.decode(v1["pose_minimal"])
+    first["root_position"][0] = 99.0
+    assert wire.decode(v1["pose_minimal"])["root_position"] == [0.0, 0.0, 0.0]
+
+
+def test_a_bad_endpoint_is_a_config_error():
+    with pytest.raises(ConfigError, match="cannot connect to 'localhost:5555'"):
+        Subscriber("localhost:5555")
