@@ -40,7 +40,7 @@ def run(subscribers: int, seconds: float) -> dict:
     ctx = zmq.Context()
     socks = []
     try:
-        daemon = Child("run", ["--serial-url", emulator.line, "--bind", "tcp://127.0.0.1:*", "--subject", "bench"])
+        daemon = Child("run", ["--serial-url", emulator.line, "--bind", "tcp://127.0.0.1:*", "--control", "", "--subject", "bench"])
         endpoint = daemon.line.split(" ", 1)[1]
         poller = zmq.Poller()
         for _ in range(subscribers):

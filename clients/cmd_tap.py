@@ -26,6 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--count", type=positive_int, help="stop after this many poses")
     p.add_argument("--duration", type=positive_float, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="one JSON object per pose on stdout")
+    p.add_argument("--server-key", help="CURVE: the daemon's public key file")
+    p.add_argument("--client-key", help="CURVE: this client's secret key file")
     return p
 
 
@@ -59,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
     start = time.monotonic()
     poses = 0
-    with Subscriber(args.endpoint or ["tcp://127.0.0.1:5555"], args.subject) as sub:
+    with Subscriber(args.endpoint or ["tcp://127.0.0.1:5555"], args.subject, server_key=args.server_key, client_key=args.client_key) as sub:
         try:
             while not stop and (args.count is None or poses < args.count):
                 left = None if args.duration is None else args.duration - (time.monotonic() - start)

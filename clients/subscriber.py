@@ -170,6 +170,9 @@ class Subscriber:
     rcvhwm : int
         Messages queued here before ZeroMQ drops (a reader that falls behind sees
         gaps, it never stalls the daemon).
+    server_key, client_key : str, optional
+        CURVE: the daemon's (or broker's) public key file and this client's secret
+        key file (``gaitcast keys``); without them a CURVE daemon sends nothing.
 
     Raises
     ------
@@ -179,7 +182,10 @@ class Subscriber:
         A bad subject id.
     """
 
-    def __init__(self, endpoints: str | list[str], subject: str | None = None, context: zmq.Context | None = None, rcvhwm: int = 1000) -> None:
+    def __init__(
+        self, endpoints: str | list[str], subject: str | None = None, context: zmq.Context | None = None, rcvhwm: int = 1000,
+        server_key: str | None = None, client_key: str | None = None,
+    ) -> None:
         self.endpoints = [endpoints] if isinstance(endpoints, str) else list(endpoints)
         self.counters = Counters()
         self.sources: dict[str, _Source] = {}
@@ -190,6 +196,10 @@ class Subscriber:
         self.socket.setsockopt(zmq.RECONNECT_IVL, 100)
         self.socket.setsockopt(zmq.RECONNECT_IVL_MAX, 2000)
         try:
+            if server_key:
+                from gaitcast.protocol.security import make_client
+
+                make_client(self.socket, server_key, client_key)
             self.socket.setsockopt(zmq.SUBSCRIBE, wire.subject_prefix(subject))
             for endpoint in self.endpoints:
                 try:

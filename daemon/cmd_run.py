@@ -30,6 +30,7 @@ def build_parser(prog: str = "gaitcast run") -> argparse.ArgumentParser:
     p.add_argument("--subject", help="subject id in topics (overrides subject)")
     p.add_argument("--bind", action="append", help="ZeroMQ endpoint to publish on; repeat for several (overrides publish.bind)")
     p.add_argument("--rate", type=positive_float, help="sensor's native rate, Hz (overrides sensor.rate_hz)")
+    p.add_argument("--control", help="control channel endpoint, '' for none (overrides control.bind)")
     p.add_argument("--check-config", action="store_true", help="print the effective configuration (TOML, or JSON with --json) and exit")
     p.add_argument("--json", action="store_true", help="with --check-config: JSON instead of TOML")
     p.add_argument("--duration", type=positive_float, help="stop after this many seconds (tests, benchmarks)")
@@ -38,7 +39,10 @@ def build_parser(prog: str = "gaitcast run") -> argparse.ArgumentParser:
 
 def overrides(args: argparse.Namespace) -> dict:
     """The command line's overrides as dotted config keys."""
-    pairs = {"sensor.url": args.serial_url, "model.path": args.model, "subject": args.subject, "publish.bind": args.bind, "sensor.rate_hz": args.rate}
+    pairs = {
+        "sensor.url": args.serial_url, "model.path": args.model, "subject": args.subject, "publish.bind": args.bind,
+        "sensor.rate_hz": args.rate, "control.bind": args.control,
+    }
     return {k: v for k, v in pairs.items() if v is not None}
 
 
@@ -60,9 +64,11 @@ def main(argv: list[str] | None = None, prog: str = "gaitcast run") -> int:
     signal.signal(signal.SIGINT, on_signal)
     try:
         endpoints = daemon.start()
-        # One line on stdout per endpoint, for scripts and tests to read the port.
+        # One line on stdout per endpoint, for scripts and tests to read the ports.
         for endpoint in endpoints:
             print(f"publishing {endpoint}", flush=True)
+        if daemon.control is not None:
+            print(f"control {daemon.control.endpoint}", flush=True)
         daemon.run(args.duration)
     finally:
         daemon.close()

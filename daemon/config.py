@@ -58,10 +58,43 @@ class PublishConfig:
 
 
 @dataclass
+class RecordConfig:
+    """``[record]``: the session's raw sensor samples, to an append-only file."""
+
+    enabled: bool = False
+    """Record from start-up (otherwise the control channel's ``record-start``)."""
+    directory: str = "recordings"
+    """Where recordings go (``<subject>-<UTC time>-<session>.gcr``); relative to the working directory."""
+    fsync_interval_s: float = 1.0
+    """At most this many seconds of samples can be lost to a power cut."""
+
+
+@dataclass
+class ControlConfig:
+    """``[control]``: the control channel (ZeroMQ REP: status, heading reset,
+    recording, model reload)."""
+
+    bind: str = "tcp://127.0.0.1:5556"
+    """Endpoint of the REP socket ("" turns the channel off). Localhost by default:
+    open it to the LAN only with ``[curve]`` on."""
+
+
+@dataclass
+class CurveConfig:
+    """``[curve]``: ZeroMQ CURVE encryption and authentication of publishing and control."""
+
+    server_secret_key: str = ""
+    """The daemon's secret key file (``gaitcast keys`` / ``zmq.auth.create_certificates``); "" = CURVE off."""
+    authorized_clients: str = ""
+    """Folder of the public key files of the clients allowed in (required with CURVE on)."""
+
+
+@dataclass
 class DaemonConfig:
     """The whole file. Top-level keys: ``subject``; tables ``[sensor]``,
     ``[model]``, ``[publish]``, ``[runtime]`` (the reconstructor's settings,
-    :class:`gaitcast.models.runtime.RuntimeConfig`)."""
+    :class:`gaitcast.models.runtime.RuntimeConfig`), ``[record]``, ``[control]``,
+    ``[curve]``."""
 
     subject: str = "ped01"
     """Subject id in topics (``gaitcast/<subject>/pose``): 1-64 of A-Z a-z 0-9 _ . -"""
@@ -69,6 +102,9 @@ class DaemonConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     publish: PublishConfig = field(default_factory=PublishConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    record: RecordConfig = field(default_factory=RecordConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    curve: CurveConfig = field(default_factory=CurveConfig)
 
     def as_dict(self) -> dict[str, Any]:
         """Plain data (what ``--check-config`` prints)."""

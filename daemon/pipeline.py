@@ -48,7 +48,8 @@ class Frame:
     flags : int
         ``FLAG_*`` bits of the wire protocol.
     epoch : int
-        Resets so far (after the first frame: each sensor silence over 0.5 s).
+        Resets so far, after the first frame (a sensor silence over 0.5 s, a
+        heading reset, a model reload).
     inference_ns : int
         Time the reconstructor took for this frame.
     """
@@ -100,6 +101,12 @@ class Pipeline:
         """Forget the belief and re-anchor the root where it is now (the next
         frame carries ``FLAG_RESET`` and a new epoch)."""
         self.reconstructor.forget()
+        self._reset_pending = True
+
+    def re_anchor(self, position: np.ndarray | None = None, heading: float = 0.0) -> None:
+        """Heading reset: the root at ``position`` facing ``heading`` from the next
+        frame on (which carries ``FLAG_RESET`` and a new epoch); the gait belief stays."""
+        self.reconstructor.re_anchor(position, heading)
         self._reset_pending = True
 
     def push(self, sample: ImuSample) -> list[Frame]:

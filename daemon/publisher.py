@@ -39,6 +39,9 @@ class Publisher:
     send_hwm : int
         Per-subscriber queue limit, messages.
     context : zmq.Context, optional
+    curve_secret : str, optional
+        The daemon's CURVE secret key file: the socket becomes a CURVE server
+        (the authenticator that admits clients is the daemon's).
 
     Attributes
     ----------
@@ -50,7 +53,10 @@ class Publisher:
         Messages ``send`` could not queue at all.
     """
 
-    def __init__(self, subject: str, endpoints: list[str], meta: dict[str, Any], send_hwm: int = 300, context: zmq.Context | None = None) -> None:
+    def __init__(
+        self, subject: str, endpoints: list[str], meta: dict[str, Any], send_hwm: int = 300, context: zmq.Context | None = None,
+        curve_secret: str | None = None,
+    ) -> None:
         self.subject = wire.check_subject(subject)
         self.meta = meta
         self.subscriptions = 0
@@ -62,6 +68,14 @@ class Publisher:
         self.socket.setsockopt(zmq.SNDHWM, send_hwm)
         self.socket.setsockopt(zmq.XPUB_VERBOSER, 1)
         self.endpoints: list[str] = []
+        if curve_secret:
+            from gaitcast.protocol.security import make_server
+
+            try:
+                make_server(self.socket, curve_secret)
+            except Exception:
+                self.socket.close(0)
+                raise
         try:
             for endpoint in endpoints:
                 self.socket.bind(endpoint)

@@ -20,12 +20,16 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import zmq
 
 from gaitcast import __version__
 from gaitcast.daemon.config import DaemonConfig
+from gaitcast.daemon.control import ControlServer
 from gaitcast.errors import ConfigError, ModelError
 from gaitcast.daemon.pipeline import MAX_GAP_S, Frame, Pipeline
 from gaitcast.daemon.publisher import Publisher
+from gaitcast.daemon.recording import RecordingError, RecordingWriter, clock_anchor, make_header, recording_name
+from gaitcast.daemon.sd_notify import Notifier
 from gaitcast.daemon.sensor import ThreeSpaceSensor
 from gaitcast.models.features import FRAME_RATE
 from gaitcast.models.hmm import HierarchicalModel
@@ -62,6 +66,44 @@ def meta_fields(model: HierarchicalModel, model_spec: str, subject: str, session
     }
 
 
+def pose_fields(frame: Frame, session: str, realtime_offset: int) -> dict[str, Any]:
+    """The ``pose`` message of ``frame``, without ``t_publish_ns`` (the caller
+    appends it last). The live daemon and ``gaitcast replay`` both build poses here.
+
+    Parameters
+    ----------
+    frame : Frame
+    session : str
+    realtime_offset : int
+        Host Unix ns minus host monotonic ns: maps ``frame.capture_ns`` to the wall
+        clock (``t_capture_ns``).
+    """
+    pose = frame.pose
+    return {
+        "seq": frame.seq,
+        "session": session,
+        "t_sensor": frame.sensor_time,
+        "t_capture_ns": frame.capture_ns + realtime_offset,
+        "rot": pack_floats(pose.rotations),
+        "root_delta": [float(v) for v in pose.root_delta],
+        "yaw_delta": float(pose.yaw_delta),
+        "root_height": pose.root_height,
+        "root_position": [float(v) for v in pose.root_position],
+        "heading": float(pose.heading),
+        "phase": pose.phase,
+        "posterior": pack_floats(pose.phase_posterior),
+        "confidence": float(pose.confidence),
+        "contacts": [float(pose.contacts[0]), float(pose.contacts[1])],
+        "flags": frame.flags,
+        "epoch": frame.epoch,
+    }
+
+
+def imu_fields(frame: Frame) -> dict[str, Any]:
+    """The ``imu`` message of ``frame`` (live and replay)."""
+    return {"seq": frame.seq, "features": pack_floats(frame.features), "t_sensor": frame.sensor_time, "samples": frame.samples}
+
+
 class Percentiles:
     """p50 and p99 of the last ``size`` values (a preallocated ring)."""
 
@@ -86,14 +128,15 @@ class Daemon:
     Parameters
     ----------
     config : DaemonConfig
-    on_tick : callable, optional
-        Called once per tick from the loop (the systemd watchdog ping goes here:
-        a stuck pipeline stops calling it).
+    notifier : Notifier, optional
+        systemd notifications (default: from ``$NOTIFY_SOCKET``, a no-op without
+        it): ``READY`` when the loop starts, the watchdog from the tick (a stuck
+        pipeline stops pinging), ``STATUS`` once a second, ``STOPPING`` at the end.
     """
 
-    def __init__(self, config: DaemonConfig, on_tick: Callable[[], None] | None = None) -> None:
+    def __init__(self, config: DaemonConfig, notifier: Notifier | None = None) -> None:
         self.config = config
-        self.on_tick = on_tick
+        self.notifier = notifier if notifier is not None else Notifier()
         self.session = uuid.uuid4().hex[:12]
         self._stop = threading.Event()
         self.model: HierarchicalModel | None = None
@@ -107,6 +150,12 @@ class Daemon:
         """Unexpected errors survived by the loop (``status.errors``)."""
         self.running = False
         """True once :meth:`run` has started its loop."""
+        self.recording = None
+        """The :class:`~gaitcast.daemon.recording.RecordingWriter` of raw samples, if any."""
+        self.recording_error = ""
+        """Why the last :meth:`start_recording` failed ("" if it did not)."""
+        self.control: ControlServer | None = None
+        self._authenticator = None
         self._error_kinds: set[str] = set()
         self.started = time.monotonic()
 
@@ -128,13 +177,79 @@ class Daemon:
         log.info("kernels warm (%.1f s)", time.monotonic() - t0)
 
     def bind(self) -> list[str]:
-        """Bind the publisher; returns the bound endpoints."""
+        """Bind the publisher and the control channel (CURVE servers when
+        ``[curve]`` is on); returns the publishing endpoints."""
         cfg, pipe = self.config, self.pipeline
+        secret = cfg.curve.server_secret_key or None
+        if secret:
+            from gaitcast.protocol.security import start_authenticator
+
+            self._authenticator = start_authenticator(zmq.Context.instance(), cfg.curve.authorized_clients)
+            log.info("CURVE on: clients admitted from %s", cfg.curve.authorized_clients)
         meta = meta_fields(self.model, cfg.model.path, cfg.subject, self.session, pipe.features.names, pipe.reconstructor.hips)
-        self.publisher = Publisher(cfg.subject, cfg.publish.bind, meta, cfg.publish.send_hwm)
+        self.publisher = Publisher(cfg.subject, cfg.publish.bind, meta, cfg.publish.send_hwm, curve_secret=secret)
         for endpoint in self.publisher.endpoints:
             log.info("publishing gaitcast/%s/ on %s", cfg.subject, endpoint)
+        if cfg.control.bind:
+            self.control = ControlServer(cfg.control.bind, self._control_handlers(), curve_secret=secret)
+            log.info("control channel on %s", self.control.endpoint)
         return self.publisher.endpoints
+
+    # --- the control channel's commands ---
+
+    def _control_handlers(self) -> dict[str, Callable[[dict], dict]]:
+        return {
+            "status": lambda req: self.status(),
+            "reset-heading": self._reset_heading,
+            "record-start": lambda req: {"path": self.start_recording()},
+            "record-stop": lambda req: self.stop_recording(),
+            "reload-model": lambda req: self.reload_model(req.get("path")),
+        }
+
+    def _reset_heading(self, request: dict) -> dict:
+        heading = float(request.get("heading", 0.0))
+        position = request.get("position")
+        if position is not None:
+            position = np.array([float(v) for v in position], dtype=np.float64)
+            if position.shape != (3,) or not np.isfinite(position).all():
+                raise ValueError("position must be three finite numbers [x, y, z], metres")
+        else:
+            position = self.pipeline.reconstructor.root_position.copy()
+        if not np.isfinite(heading):
+            raise ValueError("heading must be finite, radians")
+        self._record_re_anchor(position, heading)
+        self.pipeline.re_anchor(position, heading)
+        log.info("heading reset: root at %s facing %.3f rad", np.round(position, 3).tolist(), heading)
+        return {"position": position.tolist(), "heading": heading}
+
+    def reload_model(self, path: str | None = None) -> dict:
+        """Load, validate and warm up a model, then swap it in at the root's current
+        place (the next frame carries ``FLAG_RESET``); a bad file leaves the old one.
+
+        Raises
+        ------
+        ConfigError
+            The model cannot be loaded.
+        """
+        spec = path or self.config.model.path
+        t0 = time.monotonic()
+        try:
+            model = HierarchicalModel.load(resolve_model(spec))
+        except ModelError as e:
+            raise ConfigError(f"reload-model: {e}") from None
+        old = self.pipeline
+        pipe = Pipeline(model, self.config.runtime)
+        pipe.warm_up()
+        pipe.seq, pipe.epoch = old.seq, old.epoch  # its first frame is a reset: epoch + 1
+        pipe.re_anchor(old.reconstructor.root_position.copy(), old.reconstructor.heading)
+        self.pipeline, self.model = pipe, model
+        meta = meta_fields(model, spec, self.config.subject, self.session, pipe.features.names, pipe.reconstructor.hips)
+        meta["sensor_serial"] = self.publisher.meta.get("sensor_serial", "")
+        self.publisher.meta = meta
+        self.publisher.send_meta()
+        took = time.monotonic() - t0
+        log.info("model %s reloaded: %d states, %s (%.1f s)", spec, model.num_states, model.sha256[:12], took)
+        return {"model": spec, "model_hash": model.sha256, "states": model.num_states, "seconds": round(took, 2)}
 
     def connect(self) -> None:
         """Start the sensor driver (connects and reconnects in its own thread)."""
@@ -148,6 +263,8 @@ class Daemon:
         self.load()
         endpoints = self.bind()
         self.connect()
+        if self.config.record.enabled:
+            self._record_from_start()
         return endpoints
 
     # --- the loop ---
@@ -158,7 +275,7 @@ class Daemon:
 
     def run(self, duration: float | None = None) -> None:
         """The 30 Hz loop until :meth:`stop` (or ``duration`` seconds)."""
-        pub, sensor, pipe = self.publisher, self.sensor, self.pipeline
+        pub, sensor = self.publisher, self.sensor  # the pipeline is self.pipeline: reload-model swaps it
         interval = self.config.publish.meta_interval_s
         self.started = now = time.monotonic()
         next_tick = now + TICK_S
@@ -166,6 +283,7 @@ class Daemon:
         last = (now, 0, 0)  # time, samples, frames at the last status
         state = None
         self.running = True
+        self.notifier.ready(f"publishing gaitcast/{self.config.subject}/ on {', '.join(pub.endpoints)}; sensor {sensor.state.value}")
         silent_after_ns = int(MAX_GAP_S * 1e9)
         last_sample_ns = 0
         while not self._stop.is_set():
@@ -173,20 +291,24 @@ class Daemon:
             if duration is not None and now - self.started >= duration:
                 break
             samples = sensor.read(timeout=max(0.0, min(next_tick - now, TICK_S)))
+            self._record(samples)
             for sample in samples:
-                self._guarded("processing a sample", lambda: [self._publish(f) for f in pipe.push(sample)])
+                self._guarded("processing a sample", lambda: [self._publish(f) for f in self.pipeline.push(sample)])
             if samples:
                 last_sample_ns = samples[-1].receive_ns
             elif last_sample_ns and time.monotonic_ns() - last_sample_ns > silent_after_ns:
                 # The sensor went silent: publish its last frame now, not when (if) it is back.
-                self._guarded("closing the last frame", lambda: [self._publish(f) for f in pipe.flush(time.monotonic_ns())])
+                flush_ns = time.monotonic_ns()
+                self._record_flush(flush_ns)
+                self._guarded("closing the last frame", lambda: [self._publish(f) for f in self.pipeline.flush(flush_ns)])
                 last_sample_ns = 0
-            pub.poll_subscriptions()
             now = time.monotonic()
             if now >= next_tick:
                 next_tick = max(next_tick + TICK_S, now)  # a late tick is not repeated
-                if self.on_tick is not None:
-                    self.on_tick()
+                self.notifier.tick()
+                pub.poll_subscriptions()  # once a tick: a new subscriber has its meta within 33 ms
+                if self.control is not None:
+                    self.control.poll()
             if sensor.state != state:
                 state = sensor.state
                 if sensor.info is not None and pub.meta["sensor_serial"] != sensor.info.serial:
@@ -199,7 +321,12 @@ class Daemon:
                 rates = ((counters.samples - last[1]) / span, (self.frames - last[2]) / span)
                 last = (now, counters.samples, self.frames)
                 pub.send_meta()
-                pub.send("status", self.status(rates))
+                status = self.status(rates)
+                pub.send("status", status)
+                self.notifier.status(
+                    f"{status['state']}: in {status['input_rate_hz']:.0f} Hz, out {status['output_rate_hz']:.1f} Hz, "
+                    f"latency p99 {status['latency_ms_p99']:.1f} ms, {status['subscribers']} subscriptions, {status['errors']} errors"
+                )
                 next_status = now + interval
 
     def _guarded(self, what: str, work: Callable[[], object]) -> None:
@@ -215,32 +342,13 @@ class Daemon:
                 log.exception("%s (counted in status.errors; later ones of this kind are not logged)", kind)
 
     def _publish(self, frame: Frame) -> None:
-        pose = frame.pose
-        realtime_offset = time.time_ns() - time.monotonic_ns()
-        fields = {
-            "seq": frame.seq,
-            "session": self.session,
-            "t_sensor": frame.sensor_time,
-            "t_capture_ns": frame.capture_ns + realtime_offset,
-            "rot": pack_floats(pose.rotations),
-            "root_delta": [float(v) for v in pose.root_delta],
-            "yaw_delta": float(pose.yaw_delta),
-            "root_height": pose.root_height,
-            "root_position": [float(v) for v in pose.root_position],
-            "heading": float(pose.heading),
-            "phase": pose.phase,
-            "posterior": pack_floats(pose.phase_posterior),
-            "confidence": float(pose.confidence),
-            "contacts": [float(pose.contacts[0]), float(pose.contacts[1])],
-            "flags": frame.flags,
-            "epoch": frame.epoch,
-        }
+        fields = pose_fields(frame, self.session, time.time_ns() - time.monotonic_ns())
         fields["t_publish_ns"] = time.time_ns()
         self.publisher.send("pose", fields)
         self.latency_ms.add((time.monotonic_ns() - frame.capture_ns) / 1e6)
         self.inference_ms.add(frame.inference_ns / 1e6)
         if self.config.publish.imu:
-            self.publisher.send("imu", {"seq": frame.seq, "features": pack_floats(frame.features), "t_sensor": frame.sensor_time, "samples": frame.samples})
+            self.publisher.send("imu", imu_fields(frame))
         self.frames += 1
 
     def status(self, rates: tuple[float, float] = (0.0, 0.0)) -> dict[str, Any]:
@@ -270,11 +378,13 @@ class Daemon:
             "latency_ms_p99": round(lat[1], 3),
             "subscribers": self.publisher.subscriptions,
             "last_error": self.sensor.last_error or "",
+            **self._recording_status(),
         }
 
     def close(self) -> None:
         """Stop the sensor, publish a last ``status`` (state ``stopped``) and close
         the socket (idempotent)."""
+        self.notifier.stopping()
         if self.sensor is not None:
             if not self.sensor.stop(timeout=0.8):
                 log.warning("sensor thread did not stop within 0.8 s")
@@ -284,3 +394,113 @@ class Daemon:
         if self.publisher is not None:
             self.publisher.close()
             self.publisher = None
+        if self.control is not None:
+            self.control.close()
+            self.control = None
+        if self._authenticator is not None:
+            self._authenticator.stop()
+            self._authenticator = None
+        if self.recording is not None:
+            self.stop_recording()  # the end record and a last fsync: the file is complete
+
+    # --- recording of the raw samples (daemon/recording.py; replayed by gaitcast replay) ---
+
+    def start_recording(self) -> str:
+        """Record every sample the pipeline gets from now on (and its silence
+        flushes) to a new file ``<record.directory>/<subject>-<UTC
+        yyyymmddThhmmssZ>-<session>.gcr``; returns its path (the current one if a
+        recording is running already).
+
+        Raises
+        ------
+        RecordingError
+            The folder or the file cannot be created (``status.recording_error``
+            says so too); the daemon goes on publishing.
+        """
+        import dataclasses
+
+        rec = self.recording
+        if rec is not None and rec.active:
+            return rec.path
+        if rec is not None:
+            rec.close()
+        cfg = self.config
+        mono, wall = clock_anchor()
+        folder = cfg.record.directory
+        path = os.path.join(folder, recording_name(cfg.subject, self.session, wall))
+        for n in range(2, 100):  # a second recording within the same second
+            if not os.path.exists(path):
+                break
+            path = os.path.join(folder, recording_name(cfg.subject, f"{self.session}-{n}", wall))
+        pipe = self.pipeline
+        header = make_header(
+            cfg.subject, self.session, sensor_url=cfg.sensor.url, rate_hz=cfg.sensor.rate_hz,
+            sensor_info=self.sensor.info if self.sensor is not None else None,
+            model={
+                "path": cfg.model.path if cfg.model.path == "default" else os.path.abspath(cfg.model.path),
+                "id": self.publisher.meta.get("model_id", "") if self.publisher is not None else "",
+                "hash": self.model.sha256 if self.model is not None else "",
+            },
+            runtime=dataclasses.asdict(cfg.runtime),
+            publish={"imu": cfg.publish.imu, "meta_interval_s": cfg.publish.meta_interval_s},
+            wall_ns=wall, mono_ns=mono, daemon_version=__version__, host=socket.gethostname(),
+            silence_flush_s=MAX_GAP_S, fsync_interval_s=cfg.record.fsync_interval_s,
+            # 0 and 0: the recording starts with the pipeline, so replay reproduces every frame.
+            live_seq_at_start=pipe.seq if pipe is not None else 0, live_epoch_at_start=pipe.epoch if pipe is not None else 0,
+        )
+        try:
+            self.recording = RecordingWriter(path, header, cfg.record.fsync_interval_s)
+        except RecordingError as e:
+            self.recording, self.recording_error = None, str(e)
+            log.error("%s; the daemon goes on publishing", e)
+            raise
+        self.recording_error = ""
+        log.info("recording raw samples to %s (fsync every %g s)", path, cfg.record.fsync_interval_s)
+        return path
+
+    def stop_recording(self) -> dict[str, Any]:
+        """Close the recording (end record, fsync); returns ``path``, ``samples``,
+        ``bytes``, ``complete`` and ``error`` (``path`` "" if none was running)."""
+        rec, self.recording = self.recording, None
+        if rec is None:
+            return {"path": "", "samples": 0, "bytes": 0, "complete": False, "error": self.recording_error}
+        summary = rec.close()
+        log.info("recording %s closed: %d samples, %d bytes%s", rec.path, rec.samples, rec.bytes, f" ({rec.error})" if rec.error else "")
+        return {k: summary[k] for k in ("path", "samples", "bytes", "complete", "error")}
+
+    def _record_from_start(self) -> None:
+        """``[record] enabled``: start recording with the daemon; a failure is logged
+        and shown in ``status``, not fatal."""
+        try:
+            self.start_recording()
+        except RecordingError:
+            pass
+
+    def _record(self, samples: list) -> None:
+        """Append the batch just read (and sync when due); never raises."""
+        rec = self.recording
+        if rec is not None and rec.active:
+            self._guarded("recording samples", lambda: rec.write(samples, self.sensor.info if self.sensor is not None else None))
+
+    def _record_flush(self, now_ns: int) -> None:
+        """Record a silence flush of the pipeline at ``now_ns``; never raises."""
+        rec = self.recording
+        if rec is not None and rec.active:
+            self._guarded("recording a flush", lambda: rec.write_flush(now_ns))
+
+    def _record_re_anchor(self, position: np.ndarray, heading: float) -> None:
+        """Record a heading reset (``Pipeline.re_anchor``), to be called just before
+        it; never raises."""
+        rec = self.recording
+        if rec is not None and rec.active:
+            self._guarded("recording a heading reset", lambda: rec.write_re_anchor(position, heading))
+
+    def _recording_status(self) -> dict[str, Any]:
+        """The ``status`` fields of the recording."""
+        rec = self.recording
+        return {
+            "recording": rec is not None and rec.active,
+            "recording_path": rec.path if rec is not None else "",
+            "recorded_samples": rec.samples if rec is not None else 0,
+            "recording_error": (rec.error if rec is not None else "") or self.recording_error,
+        }

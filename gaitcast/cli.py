@@ -30,6 +30,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("gaitcast.clients.cmd_record", "record a daemon's pose stream to a BVH file"),
     "view": ("gaitcast.clients.cmd_view", "draw the live skeleton in a browser (page on 127.0.0.1)"),
     "demo": ("gaitcast.cmd_demo", "emulator -> daemon -> viewer on the bundled model and take"),
+    "replay": ("gaitcast.daemon.cmd_replay", "feed a recording of raw sensor samples through the pipeline again"),
+    "broker": ("gaitcast.clients.cmd_broker", "one address for every daemon: a ZeroMQ XSUB/XPUB proxy"),
+    "control": ("gaitcast.clients.cmd_control", "ask a daemon for its status, reset its heading, record, reload its model"),
+    "keys": ("gaitcast.clients.cmd_keys", "make CURVE key pairs for daemons and clients"),
 }
 
 

@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         emulator = Child("emulate", ["--bvh", args.bvh])
         children.append(emulator)
         say(f"emulator: a 3-Space replaying {args.bvh} on {emulator.line}")
-        daemon = Child("run", ["--serial-url", emulator.line, "--model", args.model, "--bind", "tcp://127.0.0.1:*", "--subject", "demo"])
+        daemon = Child("run", ["--serial-url", emulator.line, "--model", args.model, "--bind", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*", "--subject", "demo"])
         children.append(daemon)
         endpoint = daemon.line.split(" ", 1)[1]
         say(f"daemon: model {args.model}, publishing on {endpoint}")

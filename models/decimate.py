@@ -91,6 +91,7 @@ class Decimator:
         self._n = 0
         self._last_t: float | None = None
         self._next_index = 0  # first frame number after a discontinuity
+        self._empty = Frames.concatenate([], channels)  # returned when nothing closed (read-only by convention)
 
     def _bin(self, t: np.ndarray) -> np.ndarray:
         return np.floor((t - self.origin) * self.rate + 0.5).astype(np.int64)
@@ -112,9 +113,13 @@ class Decimator:
         t = np.atleast_1d(np.asarray(t, dtype=np.float64))
         x = np.asarray(x, dtype=np.float64).reshape(len(t), self.channels)
         if len(t) == 0:
-            return Frames.concatenate([], self.channels)
+            return self._empty
         if self.origin is None:
             self.origin = float(t[0])
+        if len(t) == 1:
+            one = self._push_one(float(t[0]), x[0])
+            if one is not None:
+                return one
         previous = np.concatenate(([t[0] if self._last_t is None else self._last_t], t[:-1]))
         step = t - previous
         jumps = np.flatnonzero((step > self.max_gap) | (step < -1.0 / self.rate))
@@ -127,6 +132,26 @@ class Decimator:
             start = j
         out.append(self._push_continuous(t[start:], x[start:]))
         return Frames.concatenate(out, self.channels)
+
+    def _push_one(self, t: float, x: np.ndarray) -> Frames | None:
+        """The daemon's case, one sample, without the array work of the general
+        path (same result); None for a discontinuity (the general path handles it)."""
+        if self._last_t is not None and not -1.0 / self.rate <= t - self._last_t <= self.max_gap:
+            return None
+        k = int(np.floor((t - self.origin) * self.rate + 0.5))
+        if self._k is not None and k < self._k:
+            self.late += 1
+            return self._empty
+        self._last_t = t
+        if self._k is None or k == self._k:
+            if self._k is None:
+                self._k = k
+            self._sum += x
+            self._n += 1
+            return self._empty
+        out = self._close(k)
+        self._k, self._sum, self._n = k, x.copy(), 1
+        return out
 
     def _restart(self, t: float) -> Frames:
         """A discontinuity at ``t``: close the open bin, put the next frame number at ``t``."""

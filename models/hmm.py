@@ -35,10 +35,14 @@ small. The model's ``pose_features`` meta states the layout. The runtime
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:  # imported where used: the daemon never needs scipy
+    import scipy.sparse
 
 from gaitcast.models.model_file import ModelFile, load_model, save_model
 
@@ -241,13 +245,15 @@ def _leave_split(model: HierarchicalModel) -> np.ndarray:
     return split / split.sum(axis=1, keepdims=True)
 
 
-def transition_matrix(model: HierarchicalModel) -> sp.csr_matrix:
+def transition_matrix(model: HierarchicalModel) -> scipy.sparse.csr_matrix:
     """The state transition matrix A (S x S, rows sum to one), sparse.
 
     Only for small models (tests, checks): exits connect every segment end to every
     other behaviour's segment starts. :func:`forward_step` applies the same rules
     in O(S) without it.
     """
+    import scipy.sparse as sp
+
     a, t = model.arrays, model.transitions
     starts, lengths, phases = a["segment_start"], a["segment_length"], a["segment_phase"]
     behaviour = a["phase_behaviour"][phases]

@@ -19,10 +19,14 @@ gimbal lock properly.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import warnings
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+if TYPE_CHECKING:  # scipy is imported where it is used: the daemon never needs it
+    from scipy.spatial.transform import Rotation
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -61,12 +65,22 @@ def normalize(q: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # By components: np.cross costs ~30 us of axis handling per call, which the
+    # daemon pays on every sample.
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors ``v (..., 3)`` by unit quaternions ``q (..., 4)``; shapes broadcast."""
+    q = np.asarray(q, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * _cross(u, v)
+    return v + w * t + _cross(u, t)
 
 
 def canonical(q: np.ndarray) -> np.ndarray:
@@ -82,6 +96,7 @@ def align_hemisphere(q: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 def to_scipy(q: np.ndarray) -> Rotation:
     """scipy Rotation from w-first quaternions ``(..., 4)`` (flattened to a stack)."""
+    from scipy.spatial.transform import Rotation
     q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
     return Rotation.from_quat(q[:, [1, 2, 3, 0]])
 
@@ -110,6 +125,8 @@ def from_euler(angles_deg: np.ndarray, order: str) -> np.ndarray:
     angles_deg = np.asarray(angles_deg, dtype=np.float64)
     lead = angles_deg.shape[:-1]
     flat = angles_deg.reshape(-1, len(order))
+    from scipy.spatial.transform import Rotation
+
     q = from_scipy(Rotation.from_euler(order.upper(), flat, degrees=True))
     return q.reshape(lead + (4,))
 
@@ -186,4 +203,6 @@ def to_matrix(q: np.ndarray) -> np.ndarray:
 def from_matrix(m: np.ndarray) -> np.ndarray:
     """Unit quaternions ``(..., 4)`` from rotation matrices ``(..., 3, 3)``."""
     lead = m.shape[:-2]
+    from scipy.spatial.transform import Rotation
+
     return from_scipy(Rotation.from_matrix(m.reshape(-1, 3, 3))).reshape(lead + (4,))

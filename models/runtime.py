@@ -33,16 +33,42 @@ returned :class:`Pose` holds views of them: copy what you keep).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
 from gaitcast.models import kernels, postprocess
 from gaitcast.models.features import FRAME_RATE
 from gaitcast.models.hmm import HierarchicalModel, forward_plan
 
 VARIANTS = ("online", "window")
+
+
+def chi2_survival(x: np.ndarray, dof: int) -> np.ndarray:
+    """P(X > x) for X chi-square with an integer ``dof``, (n,) from (n,).
+
+    The closed forms of the regularised upper incomplete gamma function Q(dof/2,
+    x/2) for integer and half-integer shapes (stdlib ``erfc`` for the latter): what
+    ``scipy.stats.chi2.sf`` gives, without importing scipy.stats (70 MB of resident
+    memory in every daemon).
+    """
+    h = np.asarray(x, dtype=np.float64) / 2.0
+    term = np.exp(-h)
+    if dof % 2 == 0:
+        total, k = term.copy(), 1
+        while k < dof // 2:
+            term = term * h / k
+            total += term
+            k += 1
+        return np.clip(total, 0.0, 1.0)
+    total = np.array([math.erfc(math.sqrt(v)) for v in h])
+    term = term * np.sqrt(h) / math.gamma(1.5)  # k = 1: h^(1/2) e^-h / Gamma(3/2)
+    for k in range(1, (dof - 1) // 2 + 1):
+        if k > 1:
+            term = term * h / (k - 0.5)
+        total += term
+    return np.clip(total, 0.0, 1.0)
 
 
 def phase_names(model: HierarchicalModel) -> list[str]:
@@ -406,7 +432,7 @@ class Reconstructor:
         self._heading_tolerance = float(np.radians(config.heading_tolerance_deg))
         self._conf_alpha = 1.0 - np.exp(-1.0 / (FRAME_RATE * max(config.confidence_smoothing, 1e-6)))
         self._chi2_step = 40.0 * d / 4095
-        self._chi2_sf = chi2.sf(np.arange(4096) * self._chi2_step, d)
+        self._chi2_sf = chi2_survival(np.arange(4096) * self._chi2_step, d)
         self.reset()
 
     # --- public ---
@@ -427,6 +453,13 @@ class Reconstructor:
         self._locked[:] = False
         self._offset[:] = 0.0
         self._offset[0 : self.n_rot : 4] = 1.0
+
+    def re_anchor(self, position: np.ndarray | None = None, heading: float = 0.0) -> None:
+        """Put the root at ``position`` (metres, world; None: the origin) facing
+        ``heading`` (radians), keeping the belief about the gait (a heading reset:
+        the sensor's yaw offset is learnt again)."""
+        self._root.reset(position, heading)
+        self._locked[:] = False  # planted-foot locks were in the old frame
 
     def forget(self) -> None:
         """Forget the belief (the prior again) but keep the root where it is
@@ -506,6 +539,16 @@ class Reconstructor:
             contacts=self._contacts,
             log_likelihood=(log_c - 0.5 * zmin + self._log_norm) if informative else 0.0,
         )
+
+    @property
+    def root_position(self) -> np.ndarray:
+        """The root's world position now, (3,) metres (a view)."""
+        return self._root.position
+
+    @property
+    def heading(self) -> float:
+        """The body's heading now, radians."""
+        return self._root.heading
 
     @property
     def global_positions(self) -> np.ndarray:

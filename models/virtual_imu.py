@@ -30,8 +30,6 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.spatial.transform import RotationSpline
 
 from gaitcast.errors import DataError
 from gaitcast.models import quat
@@ -247,6 +245,9 @@ def synthesize_imu(
     times = motion.times
     n = int(np.floor(motion.duration * rate + 1e-9)) + 1
     t = np.arange(n) / rate
+    from scipy.interpolate import CubicSpline
+    from scipy.spatial.transform import RotationSpline
+
     accel_world = CubicSpline(times, point, axis=0)(t, 2)
     spline = RotationSpline(times, quat.to_scipy(sensor))
     q = quat.canonical(quat.from_scipy(spline(t)))

@@ -168,6 +168,10 @@ FIELDS: dict[str, dict[str, Any]] = {
         "latency_ms_p99": 0.0,
         "subscribers": 0,
         "last_error": "",
+        "recording": False,
+        "recording_path": "",
+        "recorded_samples": 0,
+        "recording_error": "",
     },
 }
 

@@ -85,11 +85,15 @@ class Stack:
     def __init__(self, emulator_args: tuple = (), daemon_args: tuple = ()) -> None:
         self.emulator = Emulator(*emulator_args)
         try:
-            self.daemon = Child("run", ["--serial-url", self.emulator.url, "--bind", "tcp://127.0.0.1:*", "--subject", "ped01", *daemon_args])
+            self.daemon = Child(
+                "run", ["--serial-url", self.emulator.url, "--bind", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*", "--subject", "ped01", *daemon_args],
+            )
         except Exception:
             self.emulator.stop()
             raise
         self.endpoint = self.daemon.line.split(" ", 1)[1]
+        control = self.daemon.process.stdout.readline().split()
+        self.control = control[1] if control[:1] == ["control"] else ""
 
     def stop(self) -> int:
         """Stop both; returns the daemon's exit code."""

@@ -181,7 +181,7 @@ def test_a_restarted_daemon_ends_the_recording(stack, tmp_path):
         seen = _wait_partial(out + ".partial", 30, proc)
         s.daemon.stop()
         # The same daemon command on the same port (the fixture stops this one).
-        s.daemon = type(s.daemon)("run", ["--serial-url", s.emulator.url, "--bind", s.endpoint, "--subject", "ped01"])
+        s.daemon = type(s.daemon)("run", ["--serial-url", s.emulator.url, "--bind", s.endpoint, "--control", "", "--subject", "ped01"])
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:

@@ -47,7 +47,7 @@ def test_latest_only_returns_the_newest_frame(stack):
 def test_a_restarted_daemon_is_picked_up_transparently(emulator):
     emu = emulator()
     endpoint = f"tcp://127.0.0.1:{free_port()}"
-    args = ["--serial-url", emu.url, "--bind", endpoint, "--subject", "ped01"]
+    args = ["--serial-url", emu.url, "--bind", endpoint, "--control", "", "--subject", "ped01"]
     daemon = Child("run", args)
     try:
         with Subscriber(endpoint) as sub:

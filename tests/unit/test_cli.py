@@ -83,3 +83,12 @@ def test_errors_are_one_line_with_exit_codes(tmp_path):
     assert sample.returncode == 78 and "no bundled sample 'moonwalk'" in sample.stderr
     rate = gaitcast("synth-imu", "--bvh", "sample:walk", "--rate", "-5")
     assert rate.returncode == 2 and "must be positive" in rate.stderr
+
+
+def test_every_listed_command_has_a_main():
+    import importlib
+
+    from gaitcast.cli import COMMANDS
+
+    for name, (module, _) in COMMANDS.items():
+        assert callable(getattr(importlib.import_module(module), "main", None)), name

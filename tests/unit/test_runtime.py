@@ -207,3 +207,13 @@ def test_a_tiled_model_is_consistent_and_behaves_like_the_original(small_model, 
         pa, pb = a.step(y), b.step(y)
     # Three identical copies split the mass evenly: the same phase posterior.
     np.testing.assert_allclose(pa.phase_posterior, pb.phase_posterior, atol=1e-9)
+
+
+@pytest.mark.parametrize("dof", [1, 2, 3, 8, 9, 12])
+def test_chi2_survival_matches_scipy(dof):
+    from scipy.stats import chi2
+
+    from gaitcast.models.runtime import chi2_survival
+
+    x = np.linspace(0.0, 40.0 * dof, 2001)
+    assert np.abs(chi2_survival(x, dof) - chi2.sf(x, dof)).max() < 1e-12

@@ -1,0 +1,101 @@
+"""The control channel and CURVE, against a real daemon: heading reset, model
+reload (a bad file leaves the old model), bad requests answered, and with CURVE on
+an unauthorised client gets nothing."""
+
+import json
+import math
+import subprocess
+import sys
+import time
+
+import zmq
+
+from gaitcast.clients.cmd_control import request
+from gaitcast.clients.subscriber import PoseFrame, Subscriber
+from gaitcast.errors import UnavailableError
+from gaitcast.protocol.wire import FLAG_RESET, Message
+
+
+def next_pose(sub, timeout=10.0):
+    frame = next(sub.frames(timeout=timeout, count=1), None)
+    assert frame is not None, "no pose"
+    return frame
+
+
+def test_reset_heading_reload_and_bad_requests(stack, tmp_path):
+    s = stack()
+    with Subscriber(s.endpoint) as sub:
+        before = next_pose(sub)
+        reply = request(s.control, {"command": "reset-heading", "heading": 1.0, "position": [1.0, 0.0, 2.0]})
+        assert reply["ok"] and reply["heading"] == 1.0
+        frame = next_pose(sub)
+        while not frame.fields["flags"] & FLAG_RESET:
+            frame = next_pose(sub)
+        assert frame.fields["epoch"] == before.fields["epoch"] + 1
+        x, _, z = frame.fields["root_position"]
+        assert math.hypot(x - 1.0, z - 2.0) < 0.1 and abs(frame.fields["heading"] - 1.0) < 0.1
+
+        broken = tmp_path / "broken.gcm"
+        broken.write_bytes(b"GCM\x00 not really")
+        reply = request(s.control, {"command": "reload-model", "path": str(broken)}, timeout=30)
+        assert not reply["ok"] and "reload-model" in reply["error"]
+        seq = next_pose(sub).seq
+        reply = request(s.control, {"command": "reload-model"}, timeout=60)
+        assert reply["ok"] and reply["states"] > 1000, reply
+        after = [next_pose(sub) for _ in range(30)]
+        assert [f.seq for f in after] == list(range(after[0].seq, after[0].seq + 30)) and after[0].seq > seq
+        swapped = [f for f in after if f.fields["flags"] & FLAG_RESET]  # the new model's first frame
+        assert len(swapped) == 1 and swapped[0].fields["epoch"] == frame.fields["epoch"] + 1
+        assert sub.counters.missed == 0
+
+        status = request(s.control, {"command": "status"})
+        assert status["ok"] and status["state"] == "streaming" and status["frames"] > 0
+        assert request(s.control, {"command": "fly"})["error"].startswith("unknown command 'fly'")
+        assert not request(s.control, {"command": "reset-heading", "position": [1, 2]})["ok"]
+        raw = zmq.Context.instance().socket(zmq.REQ)
+        raw.setsockopt(zmq.LINGER, 0)
+        raw.connect(s.control)
+        raw.send(b"\xff not json")
+        assert raw.poll(5000) and json.loads(raw.recv())["error"] == "request is not JSON"
+        raw.close(0)
+    assert s.daemon.process.poll() is None
+
+
+def test_curve_admits_authorised_clients_only(emulator, tmp_path):
+    keys = tmp_path / "keys"
+    allowed = tmp_path / "allowed"
+    r = subprocess.run([sys.executable, "-m", "gaitcast", "keys", str(keys), "daemon", "client", "stranger"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    allowed.mkdir()
+    (allowed / "client.key").write_bytes((keys / "client.key").read_bytes())
+    config = tmp_path / "ped07.toml"
+    config.write_text(f'subject = "ped07"\n[curve]\nserver_secret_key = "{keys / "daemon.key_secret"}"\nauthorized_clients = "{allowed}"\n')
+    emu = emulator()
+    from gaitcast.children import Child
+
+    daemon = Child("run", ["--config", str(config), "--serial-url", emu.url, "--bind", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*"])
+    try:
+        endpoint = daemon.line.split()[1]
+        control = daemon.process.stdout.readline().split()[1]
+        server = str(keys / "daemon.key")
+        with Subscriber(endpoint, server_key=server, client_key=str(keys / "client.key_secret")) as good, \
+                Subscriber(endpoint, server_key=server, client_key=str(keys / "stranger.key_secret")) as stranger, \
+                Subscriber(endpoint) as plain:
+            frames = list(good.frames(timeout=10, count=30))
+            assert len(frames) == 30 and frames[0].subject == "ped07"
+            deadline = time.monotonic() + 2.0
+            got = []
+            while time.monotonic() < deadline:
+                for sub in (stranger, plain):
+                    out = sub.receive(timeout=0.05)
+                    if isinstance(out, (PoseFrame, Message)):
+                        got.append(out)
+            assert got == [] and stranger.counters.messages == plain.counters.messages == 0
+        assert request(control, {"command": "status"}, server_key=server, client_key=str(keys / "client.key_secret"))["ok"]
+        try:
+            request(control, {"command": "status"}, timeout=1.5)
+            raise AssertionError("a plain client got a control reply")
+        except UnavailableError:
+            pass
+    finally:
+        daemon.stop()
