@@ -53,6 +53,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--daemons", type=int, default=16)
     p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--rate", type=float, default=200.0, help="the sensors' native rate, Hz (default 200)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     children: list[Child] = []
@@ -61,10 +62,10 @@ def main() -> None:
         endpoints = []
         t_start = time.monotonic()
         for i in range(args.daemons):
-            emu = Child("emulate", ["--bvh", "sample:walk", "--rate", "200", "--seed", str(i)])
+            emu = Child("emulate", ["--bvh", "sample:walk", "--rate", f"{args.rate:g}", "--seed", str(i)])
             children.append(emu)
             d = Child("run", ["--serial-url", emu.line, "--bind", "tcp://127.0.0.1:*",
-                              "--control", "", "--subject", f"ped{i:02d}"])
+                              "--control", "", "--rate", f"{args.rate:g}", "--subject", f"ped{i:02d}"])
             children.append(d)
             daemons.append(d)
             endpoints.append(d.line.split()[1])
@@ -100,7 +101,7 @@ def main() -> None:
                              "missed": int(seq[-1] - seq[0] + 1 - len(seq))}
     j = np.abs(np.concatenate(jitter)) if jitter else np.zeros(1)
     report = {
-        "daemons": args.daemons, "seconds": args.seconds, "start_up_s": round(started_s, 1),
+        "daemons": args.daemons, "seconds": args.seconds, "native_rate_hz": args.rate, "start_up_s": round(started_s, 1),
         "subjects_received": len(subjects), "missed_total": sum(s["missed"] for s in subjects.values()), "missed_by_client": missed_by_client,
         "rate_hz_min": min((s["rate_hz"] for s in subjects.values()), default=0.0),
         "rate_hz_max": max((s["rate_hz"] for s in subjects.values()), default=0.0),

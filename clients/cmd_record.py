@@ -43,6 +43,7 @@ from typing import Any
 
 from gaitcast.argtypes import positive_float, positive_int, subject_id
 from gaitcast.errors import ConfigError, DataError, GaitcastError
+from gaitcast.files import fsync_directory
 
 log = logging.getLogger(__name__)
 
@@ -157,21 +158,8 @@ class PartialFile:
         except OSError as e:
             raise ConfigError(f"cannot write {out}: {e.strerror or e}; every frame is in {self.path} "
                               f"('gaitcast record --recover {self.path}')") from None
-        _fsync_dir(out)
+        fsync_directory(os.path.dirname(os.path.abspath(out)))
         os.unlink(self.path)
-
-
-def _fsync_dir(path: str) -> None:
-    try:
-        fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def recover(partial: str, out: str, force: bool = False) -> dict[str, Any]:

@@ -171,8 +171,8 @@ class Subscriber:
         Messages queued here before ZeroMQ drops (a reader that falls behind sees
         gaps, it never stalls the daemon).
     server_key, client_key : str, optional
-        CURVE: the daemon's (or broker's) public key file and this client's secret
-        key file (``gaitcast keys``); without them a CURVE daemon sends nothing.
+        CURVE: the daemon's public key file and this client's secret key file
+        (``gaitcast keys``); without them a CURVE daemon sends nothing.
 
     Raises
     ------

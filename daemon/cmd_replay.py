@@ -89,7 +89,10 @@ class _Output:
 
     def __init__(self, subject: str, path: str | None, publisher, realtime: bool) -> None:
         self.subject = subject
-        self.file = open(path, "wb") if path else None  # noqa: SIM115 (closed by close())
+        try:
+            self.file = open(path, "wb") if path else None  # noqa: SIM115 (closed by close())
+        except OSError as e:
+            raise ConfigError(f"--output {path}: {e.strerror or e}") from None
         self.publisher = publisher
         self.realtime = realtime
         self.messages = 0
@@ -109,9 +112,13 @@ class _Output:
         try:
             # Real time: the daemon's never-blocking send. Fast: XPUB_NODROP and a
             # blocking send with a timeout (backpressure instead of loss).
-            pub.socket.send_multipart(frames, zmq.NOBLOCK if self.realtime else 0, copy=False)
+            pub.socket.send_multipart(frames, zmq.NOBLOCK if self.realtime or self.dropped else 0, copy=False)
             pub.sent += 1
         except zmq.Again:
+            # A subscriber stalled for the whole timeout: from here on drop as the
+            # daemon does, rather than crawl at one message per timeout.
+            if not self.dropped:
+                log.warning("a subscriber stopped reading: dropping from now on (counted)")
             pub.send_dropped += 1
             self.dropped += 1
 

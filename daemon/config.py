@@ -217,6 +217,8 @@ def load_config(path: str | os.PathLike | None = None, overrides: dict[str, Any]
     for i, endpoint in enumerate(config.publish.bind):
         if "://" not in endpoint:
             raise ConfigError(f"{where}: publish.bind[{i}] {endpoint!r}: expected a ZeroMQ endpoint like tcp://127.0.0.1:5555")
+    if bool(config.curve.server_secret_key) != bool(config.curve.authorized_clients):
+        raise ConfigError(f"{where}: curve: set both server_secret_key and authorized_clients (or neither: CURVE off)")
     if config.publish.send_hwm < 1 or config.publish.meta_interval_s <= 0:
         raise ConfigError(f"{where}: publish.send_hwm must be >= 1 and publish.meta_interval_s > 0")
     return config

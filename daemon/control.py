@@ -12,9 +12,12 @@ failure ``"error"`` says why and nothing changed):
 - ``status``: the ``status`` message's fields.
 - ``reset-heading``: ``{"heading": radians (default 0), "position": [x, y, z]
   (default: where the root is now)}``: re-anchor the root; the gait belief stays.
-- ``record-start`` / ``record-stop``: the raw-sample recording; replies the path.
-- ``reload-model``: ``{"path": file (default: the configured one)}``: load,
-  validate and warm up a model, then swap it in (a bad file leaves the old one).
+- ``record-start`` / ``record-stop``: the raw-sample recording; replies the path
+  (and, for a recording a write error stopped, that error in ``recording_error``).
+- ``reload-model``: ``{"path": file (default: the configured one; relative paths
+  are the daemon's, give absolute ones)}``: load, validate and warm up a model,
+  then swap it in (a bad file leaves the old one); a running recording continues
+  in a new file, since a replay uses one model per file.
 """
 
 from __future__ import annotations
@@ -74,12 +77,21 @@ class ControlServer:
         answered = 0
         while True:
             try:
-                raw = self.socket.recv(zmq.NOBLOCK)
+                parts = self.socket.recv_multipart(zmq.NOBLOCK)
             except zmq.Again:
                 return answered
-            reply = self.handle(raw)
-            self.socket.send(json.dumps(reply).encode())
+            # A request of several frames is one bad request, answered as one.
+            reply = self.handle(parts[0]) if len(parts) == 1 else self._refuse("a request is one frame of JSON")
+            try:
+                self.socket.send(json.dumps(reply).encode())
+            except zmq.ZMQError as e:  # the requester went away: nothing to answer
+                log.warning("control reply not sent: %s", e)
             answered += 1
+
+    def _refuse(self, why: str) -> dict[str, Any]:
+        self.requests += 1
+        self.bad_requests += 1
+        return {"ok": False, "error": why}
 
     def handle(self, raw: bytes) -> dict[str, Any]:
         """The reply to one raw request (never raises)."""

@@ -15,6 +15,7 @@ misbehaving transport cannot stall the tick; an ``EAGAIN`` is counted as
 
 from __future__ import annotations
 
+import errno
 import logging
 from typing import Any
 
@@ -82,8 +83,8 @@ class Publisher:
                 self.endpoints.append(self.socket.getsockopt_string(zmq.LAST_ENDPOINT))
         except zmq.ZMQError as e:
             self.socket.close(0)
-            if e.errno == zmq.EADDRINUSE:
-                raise UnavailableError(f"cannot bind {endpoint}: {e} (another daemon on it?)") from None
+            if e.errno in (zmq.EADDRINUSE, zmq.EADDRNOTAVAIL, errno.ENODEV):  # busy, or the interface is not up yet
+                raise UnavailableError(f"cannot bind {endpoint}: {e} (another daemon on it, or the network not up?)") from None
             raise ConfigError(f"cannot bind {endpoint}: {e}") from None
 
     def poll_subscriptions(self) -> int:

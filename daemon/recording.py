@@ -63,6 +63,7 @@ import numpy as np
 
 from gaitcast.daemon.sensor import ImuSample, SensorInfo
 from gaitcast.errors import DataError, GaitcastError
+from gaitcast.files import fsync_directory
 
 log = logging.getLogger(__name__)
 
@@ -313,7 +314,7 @@ class RecordingWriter:
             self._write_all(head)
             os.fsync(self._fd)
             self.fsyncs += 1
-            _fsync_dir(folder or ".")
+            fsync_directory(folder or ".")
         except OSError as e:
             os.close(self._fd)
             self.closed = True
@@ -481,20 +482,6 @@ class RecordingWriter:
             return
         self.error = f"{doing} {self.path}: {e.strerror or e} (recording stopped after {self.samples} samples)"
         log.error("recording: %s; the daemon goes on publishing", self.error)
-
-
-def _fsync_dir(folder: str) -> None:
-    """Make a new file's directory entry durable (best effort: not every file system allows it)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 @dataclass

@@ -155,6 +155,9 @@ class Daemon:
         self.recording_error = ""
         """Why the last :meth:`start_recording` failed ("" if it did not)."""
         self.control: ControlServer | None = None
+        self.model_spec = config.model.path
+        """The model file in use (``reload-model`` changes it)."""
+        self._rates = (0.0, 0.0)  # input and output rates at the last status
         self._authenticator = None
         self._error_kinds: set[str] = set()
         self.started = time.monotonic()
@@ -170,6 +173,7 @@ class Daemon:
         except ModelError as e:
             # The model is configuration: exit 78, which the unit does not restart on.
             raise ConfigError(f"model.path: {e}") from None
+        self.model_spec = cfg.model.path
         log.info("model %s loaded: %d states, %s (%.1f s)", cfg.model.path, self.model.num_states, self.model.sha256[:12], time.monotonic() - t0)
         t0 = time.monotonic()
         self.pipeline = Pipeline(self.model, cfg.runtime)
@@ -199,7 +203,7 @@ class Daemon:
 
     def _control_handlers(self) -> dict[str, Callable[[dict], dict]]:
         return {
-            "status": lambda req: self.status(),
+            "status": lambda req: self.status(self._rates),
             "reset-heading": self._reset_heading,
             "record-start": lambda req: {"path": self.start_recording()},
             "record-stop": lambda req: self.stop_recording(),
@@ -240,13 +244,18 @@ class Daemon:
         old = self.pipeline
         pipe = Pipeline(model, self.config.runtime)
         pipe.warm_up()
-        pipe.seq, pipe.epoch = old.seq, old.epoch  # its first frame is a reset: epoch + 1
+        for frame in old.flush(time.monotonic_ns()):  # the old model's last, open frame
+            self._publish(frame)
+        pipe.seq, pipe.epoch, pipe.empty_frames = old.seq, old.epoch, old.empty_frames  # its first frame is a reset: epoch + 1
         pipe.re_anchor(old.reconstructor.root_position.copy(), old.reconstructor.heading)
-        self.pipeline, self.model = pipe, model
+        self.pipeline, self.model, self.model_spec = pipe, model, spec
         meta = meta_fields(model, spec, self.config.subject, self.session, pipe.features.names, pipe.reconstructor.hips)
         meta["sensor_serial"] = self.publisher.meta.get("sensor_serial", "")
         self.publisher.meta = meta
         self.publisher.send_meta()
+        if self.recording is not None:  # a replay runs one model per file: continue in a new one
+            self.stop_recording()
+            self.start_recording()
         took = time.monotonic() - t0
         log.info("model %s reloaded: %d states, %s (%.1f s)", spec, model.num_states, model.sha256[:12], took)
         return {"model": spec, "model_hash": model.sha256, "states": model.num_states, "seconds": round(took, 2)}
@@ -308,7 +317,7 @@ class Daemon:
                 self.notifier.tick()
                 pub.poll_subscriptions()  # once a tick: a new subscriber has its meta within 33 ms
                 if self.control is not None:
-                    self.control.poll()
+                    self._guarded("answering the control channel", self.control.poll)
             if sensor.state != state:
                 state = sensor.state
                 if sensor.info is not None and pub.meta["sensor_serial"] != sensor.info.serial:
@@ -318,7 +327,7 @@ class Daemon:
             if now >= next_status:
                 counters = sensor.counters
                 span = max(now - last[0], 1e-9)
-                rates = ((counters.samples - last[1]) / span, (self.frames - last[2]) / span)
+                rates = self._rates = ((counters.samples - last[1]) / span, (self.frames - last[2]) / span)
                 last = (now, counters.samples, self.frames)
                 pub.send_meta()
                 status = self.status(rates)
@@ -437,7 +446,7 @@ class Daemon:
             cfg.subject, self.session, sensor_url=cfg.sensor.url, rate_hz=cfg.sensor.rate_hz,
             sensor_info=self.sensor.info if self.sensor is not None else None,
             model={
-                "path": cfg.model.path if cfg.model.path == "default" else os.path.abspath(cfg.model.path),
+                "path": self.model_spec if self.model_spec == "default" else os.path.abspath(self.model_spec),
                 "id": self.publisher.meta.get("model_id", "") if self.publisher is not None else "",
                 "hash": self.model.sha256 if self.model is not None else "",
             },
@@ -465,6 +474,8 @@ class Daemon:
         if rec is None:
             return {"path": "", "samples": 0, "bytes": 0, "complete": False, "error": self.recording_error}
         summary = rec.close()
+        if rec.error:
+            self.recording_error = rec.error  # why it stopped stays visible in status
         log.info("recording %s closed: %d samples, %d bytes%s", rec.path, rec.samples, rec.bytes, f" ({rec.error})" if rec.error else "")
         return {k: summary[k] for k in ("path", "samples", "bytes", "complete", "error")}
 

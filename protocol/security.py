@@ -5,7 +5,9 @@ Keys are pyzmq's certificate files (``gaitcast keys DIR NAME`` makes
 leaves its machine). A daemon with CURVE on is a CURVE server: it loads its
 secret file, and a ZAP authenticator admits only clients whose public key file is
 in the configured folder; everybody else's connection fails the handshake and gets
-nothing. A client loads the daemon's public key and its own secret file.
+nothing. A client loads the daemon's public key and its own secret file. The
+folder is read when the daemon starts: adding or revoking a client's key takes a
+daemon restart.
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ def make_server(socket: zmq.Socket, secret_file: str) -> None:
 def make_client(socket: zmq.Socket, server_public_file: str, client_secret_file: str) -> None:
     """Make ``socket`` a CURVE client of the server whose public key is in
     ``server_public_file``, with the client's own key pair."""
+    if not server_public_file or not client_secret_file:
+        raise ConfigError("CURVE needs both the server's public key file and this client's secret key file")
     server_public, _ = load_keypair(server_public_file, need_secret=False)
     public, secret = load_keypair(client_secret_file, need_secret=True)
     socket.curve_serverkey = server_public

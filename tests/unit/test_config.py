@@ -67,3 +67,8 @@ def test_the_example_config_is_valid_and_shows_the_defaults(project_root):
 def test_an_override_into_a_value_that_is_not_a_table(tmp_path):
     with pytest.raises(ConfigError, match="sensor: expected a table"):
         load_config(write(tmp_path, 'sensor = "x"\n'), {"sensor.url": "/dev/ttyACM0"})
+
+
+def test_half_configured_curve_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="curve: set both"):
+        load_config(write(tmp_path, '[curve]\nauthorized_clients = "/etc/gaitcast/clients"\n'))
