@@ -169,7 +169,7 @@ class Daemon:
         cfg = self.config
         t0 = time.monotonic()
         try:
-            self.model = HierarchicalModel.load(resolve_model(cfg.model.path))
+            self.model = HierarchicalModel.load(resolve_model(cfg.model.path), use_mmap=False)
         except ModelError as e:
             # The model is configuration: exit 78, which the unit does not restart on.
             raise ConfigError(f"model.path: {e}") from None
@@ -238,7 +238,7 @@ class Daemon:
         spec = path or self.config.model.path
         t0 = time.monotonic()
         try:
-            model = HierarchicalModel.load(resolve_model(spec))
+            model = HierarchicalModel.load(resolve_model(spec), use_mmap=False)
         except ModelError as e:
             raise ConfigError(f"reload-model: {e}") from None
         old = self.pipeline

@@ -158,11 +158,14 @@ class HierarchicalModel:
         return self.sha256
 
     @classmethod
-    def load(cls, path: str) -> HierarchicalModel:
-        """Read and validate a model file (raises ModelError naming the problem)."""
+    def load(cls, path: str, use_mmap: bool = True) -> HierarchicalModel:
+        """Read and validate a model file (raises ModelError naming the problem).
+        ``use_mmap=False`` copies it into memory: a long-running process must not
+        map a file an operator may overwrite in place (``cp new.gcm model.gcm``
+        would change, or truncate, the pages under it)."""
         from gaitcast.errors import ModelError
 
-        mf: ModelFile = load_model(path, required=SCHEMA)
+        mf: ModelFile = load_model(path, required=SCHEMA, use_mmap=use_mmap)
         if mf.meta.get("kind") != MODEL_KIND:
             raise ModelError(f"{path}: not a gaitcast HMM model (kind {mf.meta.get('kind')!r})")
         try:

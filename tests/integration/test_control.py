@@ -99,3 +99,27 @@ def test_curve_admits_authorised_clients_only(emulator, tmp_path):
             pass
     finally:
         daemon.stop()
+
+
+def test_the_model_file_overwritten_in_place_while_running(stack, tmp_path):
+    """An operator copies a new model over the one in use (cp truncates and writes
+    in place): the daemon holds its own copy and keeps publishing; a reload of the
+    now broken file is refused and the old model stays."""
+    import shutil
+
+    from gaitcast.models.samples import resolve_model
+
+    model = tmp_path / "model.gcm"
+    shutil.copy(resolve_model("default"), model)
+    s = stack(daemon_args=("--model", str(model)))
+    with Subscriber(s.endpoint) as sub:
+        next_pose(sub)
+        with open(model, "r+b") as f:  # in place, as cp does
+            f.truncate(1000)
+            f.write(b"\x00" * 1000)
+        frames = [next_pose(sub) for _ in range(60)]
+        assert sub.counters.missed == 0 and [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + 60))
+        reply = request(s.control, {"command": "reload-model"}, timeout=30)
+        assert not reply["ok"] and "reload-model" in reply["error"]
+        assert len([next_pose(sub) for _ in range(15)]) == 15
+    assert s.daemon.process.poll() is None
