@@ -68,7 +68,7 @@ def main() -> None:
     endpoint = daemon.line.split()[1]
     control = daemon.process.stdout.readline().split()[1]
     stalled = Subscriber(endpoint, rcvhwm=10)  # never read
-    faults_run, memory, control_errors = [], [], 0
+    faults_run, memory, control_errors = [], [], []
     frames = missed = 0
     next_fault = time.monotonic() + args.fault_seconds
     next_control = time.monotonic() + 20
@@ -90,10 +90,11 @@ def main() -> None:
                     command = [{"command": "status"}, {"command": "reset-heading"}, {"command": "record-stop"}, {"command": "record-start"}][k % 4]
                     k += 1
                     try:
-                        if not request(control, command, timeout=5)["ok"]:
-                            control_errors += 1
-                    except Exception:
-                        control_errors += 1
+                        reply = request(control, command, timeout=5)
+                        if not reply["ok"]:
+                            control_errors.append(f"{command['command']}: {reply.get('error')}")
+                    except Exception as e:
+                        control_errors.append(f"{command['command']}: {type(e).__name__}: {e}")
                 if now >= next_fault:
                     next_fault = now + args.fault_seconds
                     emulator.stop()  # the port vanishes
