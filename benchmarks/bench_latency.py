@@ -41,7 +41,7 @@ def run(subscribers: int, seconds: float) -> dict:
     socks = []
     try:
         daemon = Child("run", ["--serial-url", emulator.line, "--bind", "tcp://127.0.0.1:*", "--control", "", "--subject", "bench"])
-        endpoint = daemon.line.split(" ", 1)[1]
+        endpoint = daemon.address
         poller = zmq.Poller()
         for _ in range(subscribers):
             s = ctx.socket(zmq.SUB)

@@ -68,12 +68,12 @@ def main() -> None:
                               "--control", "", "--rate", f"{args.rate:g}", "--subject", f"ped{i:02d}"])
             children.append(d)
             daemons.append(d)
-            endpoints.append(d.line.split()[1])
+            endpoints.append(d.address)
         started_s = time.monotonic() - t_start
         broker = Child("broker", [arg for e in endpoints for arg in ("--daemon", e)] + ["--bind", "tcp://127.0.0.1:*"])
         children.append(broker)
         frames: dict[str, list[tuple[int, int]]] = {}
-        with Subscriber(broker.line.split()[1]) as sub:
+        with Subscriber(broker.address) as sub:
             settle = time.monotonic() + 3.0
             while time.monotonic() < settle:
                 sub.receive(timeout=0.1)

@@ -65,8 +65,7 @@ def main() -> None:
     end = time.monotonic() + args.minutes * 60
     emulator = Child("emulate", ["--link", link, "--seed", "0"])
     daemon = Child("run", ["--config", config, "--serial-url", link, "--bind", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*"])
-    endpoint = daemon.line.split()[1]
-    control = daemon.process.stdout.readline().split()[1]
+    endpoint, control = daemon.address, daemon.next_address("control")
     stalled = Subscriber(endpoint, rcvhwm=10)  # never read
     faults_run, memory, control_errors = [], [], []
     frames = missed = 0

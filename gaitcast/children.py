@@ -58,6 +58,18 @@ class Child:
             self.stop()
             raise GaitcastError(f"gaitcast {name} did not start:\n{self.tail()}")
 
+    @property
+    def address(self) -> str:
+        """The address its first line announces (``publishing tcp://...``,
+        ``broker tcp://...``, ``viewer http://...``; the emulator prints only its device)."""
+        return self.line.rsplit(" ", 1)[-1]
+
+    def next_address(self, label: str) -> str:
+        """The address of its next stdout line if that line is ``<label> <address>``
+        (the daemon's ``control tcp://...``), else ""."""
+        words = self.process.stdout.readline().split()
+        return words[1] if len(words) == 2 and words[0] == label else ""
+
     def tail(self, lines: int = 15) -> str:
         """The last lines of its stderr so far."""
         if self._log.closed:

@@ -62,12 +62,12 @@ def main(argv: list[str] | None = None) -> int:
         say(f"emulator: a 3-Space replaying {args.bvh} on {emulator.line}")
         daemon = Child("run", ["--serial-url", emulator.line, "--model", args.model, "--bind", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*", "--subject", "demo"])
         children.append(daemon)
-        endpoint = daemon.line.split(" ", 1)[1]
+        endpoint = daemon.address
         say(f"daemon: model {args.model}, publishing on {endpoint}")
         if not args.headless:
             viewer = Child("view", ["--endpoint", endpoint, "--port", str(args.port)])
             children.append(viewer)
-            say(f"viewer: open {viewer.line.split()[-1]} in a browser")
+            say(f"viewer: open {viewer.address} in a browser")
         say("Ctrl-C stops the demo" if args.duration is None else f"running for {args.duration:g} s")
         start = time.monotonic()
         with Subscriber(endpoint) as sub:

@@ -91,9 +91,8 @@ class Stack:
         except Exception:
             self.emulator.stop()
             raise
-        self.endpoint = self.daemon.line.split(" ", 1)[1]
-        control = self.daemon.process.stdout.readline().split()
-        self.control = control[1] if control[:1] == ["control"] else ""
+        self.endpoint = self.daemon.address
+        self.control = self.daemon.next_address("control")
 
     def stop(self) -> int:
         """Stop both; returns the daemon's exit code."""

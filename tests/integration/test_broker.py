@@ -18,7 +18,7 @@ def test_two_daemons_behind_one_broker(stack, tmp_path):
     listing.write_text(f"# the rig\n{a.endpoint}\n\n{b.endpoint}  # second PC\n")
     broker = Child("broker", ["--daemons", str(listing), "--bind", "tcp://127.0.0.1:*"])
     try:
-        endpoint = broker.line.split()[1]
+        endpoint = broker.address
         seqs = {}
         with Subscriber(endpoint) as sub:
             deadline = time.monotonic() + 20

@@ -75,8 +75,7 @@ def test_curve_admits_authorised_clients_only(emulator, tmp_path):
 
     daemon = Child("run", ["--config", str(config), "--serial-url", emu.url, "--bind", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*"])
     try:
-        endpoint = daemon.line.split()[1]
-        control = daemon.process.stdout.readline().split()[1]
+        endpoint, control = daemon.address, daemon.next_address("control")
         server = str(keys / "daemon.key")
         with Subscriber(endpoint, server_key=server, client_key=str(keys / "client.key_secret")) as good, \
                 Subscriber(endpoint, server_key=server, client_key=str(keys / "stranger.key_secret")) as stranger, \

@@ -219,7 +219,7 @@ def test_replay_publishes_every_frame_to_a_subscriber(tmp_path):
     synthetic_recording(path, 3.0)
     child = Child("replay", [path, "--bind", "tcp://127.0.0.1:*", "--wait-subscriber", "30", "--json"], timeout=60)
     try:
-        endpoint = child.line.split(" ", 1)[1]
+        endpoint = child.address
         got = []
         with Subscriber(endpoint) as sub:
             for frame in sub.frames(timeout=5.0):

@@ -18,11 +18,9 @@ import io
 import json
 import os
 import re
-import select
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import time
 import urllib.error
@@ -34,6 +32,7 @@ import pytest
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
+from gaitcast.children import Child
 from gaitcast.clients.cmd_view import Page, TokenBucket
 from gaitcast.clients.subscriber import Subscriber
 
@@ -44,41 +43,17 @@ LEFT_BONE = (0x5A, 0xA9, 0xFF)
 RIGHT_BONE = (0xFF, 0x9A, 0x4D)
 
 
-class Viewer:
+class Viewer(Child):
     """``gaitcast view`` as a real subprocess; ``url`` is the page it printed."""
 
     def __init__(self, *args: str, timeout: float = 30.0) -> None:
-        self._err = tempfile.TemporaryFile(mode="w+")
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "gaitcast", "view", *args], stdout=subprocess.PIPE, stderr=self._err, text=True,
-        )
-        self.first_line = ""
-        deadline = time.monotonic() + timeout
-        while not self.first_line and self.process.poll() is None:
-            left = deadline - time.monotonic()
-            if left <= 0 or not select.select([self.process.stdout], [], [], left)[0]:
-                break
-            self.first_line = self.process.stdout.readline().strip()
-        self.stderr = ""
-        if not self.first_line.startswith("viewer http://"):
+        super().__init__("view", list(args), timeout=timeout)
+        if not self.line.startswith("viewer http://"):
             self.stop()
-            raise RuntimeError(f"gaitcast view did not start (first line {self.first_line!r}): {self.stderr}")
-        self.url = self.first_line.split(" ", 1)[1]
+            raise RuntimeError(f"gaitcast view did not start (first line {self.line!r}): {self.stderr}")
+        self.url = self.address
         self.port = int(self.url.rstrip("/").rsplit(":", 1)[1])
         self.ws_url = "ws://" + self.url.split("://", 1)[1] + "ws"
-
-    def stop(self, timeout: float = 10.0) -> int:
-        """SIGTERM, wait; returns the exit code (and keeps ``stderr``)."""
-        if self.process.poll() is None:
-            self.process.terminate()
-        try:
-            self.process.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
-        self._err.seek(0)
-        self.stderr = self._err.read()
-        return self.process.returncode
 
 
 @pytest.fixture
