@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gaitcast.daemon.sensor import ImuSample
-from gaitcast.models.decimate import Decimator
+from gaitcast.models.decimate import Decimator, Frames
 from gaitcast.models.features import FRAME_RATE, imu_frame_features, imu_sample_channels, sensor_forward, sensor_yaw
 from gaitcast.models.hmm import HierarchicalModel
 from gaitcast.models.runtime import Pose, Reconstructor, RuntimeConfig
@@ -119,7 +119,7 @@ class Pipeline:
         out = self.decimator.push(self._t, row)
         # Bins closed by a discontinuity are from before the silence: stepped
         # first, then the belief is reset for the first frame after it.
-        frames = [self._frame(out.times[i], out.values[i], int(out.counts[i]), sample.receive_ns) for i in range(len(out))]
+        frames = self._frames(out, sample.receive_ns)
         if self.decimator.discontinuities != self._discontinuities:
             self._discontinuities = self.decimator.discontinuities
             self.reset()
@@ -128,8 +128,10 @@ class Pipeline:
     def flush(self, now_ns: int) -> list[Frame]:
         """Close the open bin now (the sensor went silent: its last frame should
         not wait for the next sample, which may never come)."""
-        out = self.decimator.flush()
-        return [self._frame(out.times[i], out.values[i], int(out.counts[i]), now_ns) for i in range(len(out))]
+        return self._frames(self.decimator.flush(), now_ns)
+
+    def _frames(self, out: Frames, capture_ns: int) -> list[Frame]:
+        return [self._frame(out.times[i], out.values[i], int(out.counts[i]), capture_ns) for i in range(len(out))]
 
     def _frame(self, t: float, values: np.ndarray, count: int, capture_ns: int) -> Frame:
         flags = 0
