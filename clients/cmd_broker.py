@@ -25,7 +25,7 @@ import time
 import zmq
 
 from gaitcast.argtypes import positive_float, positive_int
-from gaitcast.errors import ConfigError, UnavailableError
+from gaitcast.errors import ConfigError, bind_error
 
 log = logging.getLogger(__name__)
 
@@ -84,9 +84,7 @@ class Broker:
             self.downstream.bind(bind)
         except zmq.ZMQError as e:
             self.close()
-            if e.errno == zmq.EADDRINUSE:
-                raise UnavailableError(f"cannot bind {bind}: {e}") from None
-            raise ConfigError(f"broker: {e}") from None
+            raise bind_error(f"broker (bind {bind})", e) from None
         self.endpoint = self.downstream.getsockopt_string(zmq.LAST_ENDPOINT)
         self.forwarded = 0
         self.subscriptions = 0

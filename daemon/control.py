@@ -29,7 +29,7 @@ from typing import Any
 
 import zmq
 
-from gaitcast.errors import ConfigError, GaitcastError, UnavailableError
+from gaitcast.errors import GaitcastError, bind_error
 
 log = logging.getLogger(__name__)
 
@@ -64,9 +64,7 @@ class ControlServer:
             self.socket.bind(endpoint)
         except zmq.ZMQError as e:
             self.socket.close(0)
-            if e.errno == zmq.EADDRINUSE:
-                raise UnavailableError(f"control.bind {endpoint}: {e}") from None
-            raise ConfigError(f"control.bind {endpoint}: {e}") from None
+            raise bind_error(f"control.bind {endpoint}", e) from None
         except GaitcastError:
             self.socket.close(0)
             raise

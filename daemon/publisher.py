@@ -15,13 +15,12 @@ misbehaving transport cannot stall the tick; an ``EAGAIN`` is counted as
 
 from __future__ import annotations
 
-import errno
 import logging
 from typing import Any
 
 import zmq
 
-from gaitcast.errors import ConfigError, UnavailableError
+from gaitcast.errors import bind_error
 from gaitcast.protocol import wire
 
 log = logging.getLogger(__name__)
@@ -83,9 +82,7 @@ class Publisher:
                 self.endpoints.append(self.socket.getsockopt_string(zmq.LAST_ENDPOINT))
         except zmq.ZMQError as e:
             self.socket.close(0)
-            if e.errno in (zmq.EADDRINUSE, zmq.EADDRNOTAVAIL, errno.ENODEV):  # busy, or the interface is not up yet
-                raise UnavailableError(f"cannot bind {endpoint}: {e} (another daemon on it, or the network not up?)") from None
-            raise ConfigError(f"cannot bind {endpoint}: {e}") from None
+            raise bind_error(f"cannot bind {endpoint}", e) from None
 
     def poll_subscriptions(self) -> int:
         """Read subscription messages (never blocks); send ``meta`` if any arrived.

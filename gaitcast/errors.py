@@ -8,6 +8,8 @@ traceback.
 
 from __future__ import annotations
 
+import errno
+
 
 class GaitcastError(Exception):
     """Root of every error gaitcast raises on purpose."""
@@ -71,3 +73,16 @@ class UnavailableError(GaitcastError, OSError):
 
 class ProtocolError(GaitcastError, ValueError):
     """Bytes or messages that violate a wire or serial protocol."""
+
+
+# A socket's address busy, or its interface not up yet (at boot): worth a retry.
+_RETRYABLE_BIND = (errno.EADDRINUSE, errno.EADDRNOTAVAIL, errno.ENODEV)
+
+
+def bind_error(what: str, error: OSError) -> GaitcastError:
+    """The error to raise for a socket that cannot bind (``error`` carries an errno,
+    as ``zmq.ZMQError`` does): :class:`UnavailableError` (exit 69, restarted) when
+    the address is busy or not there yet, :class:`ConfigError` (exit 78) otherwise."""
+    if getattr(error, "errno", None) in _RETRYABLE_BIND:
+        return UnavailableError(f"{what}: {error} (busy, or the network not up yet?)")
+    return ConfigError(f"{what}: {error}")
