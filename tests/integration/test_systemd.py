@@ -203,7 +203,7 @@ def test_unit_settings():
 def systemd_analyze() -> str:
     exe = shutil.which("systemd-analyze")
     if exe is None:
-        pytest.skip("systemd-analyze not installed (Debian: apt-get install systemd); the unit file is not verified")
+        pytest.skip(reason="systemd-analyze not installed (Debian: apt-get install systemd); the unit file is not verified")
     return exe
 
 
@@ -252,7 +252,7 @@ def test_systemd_analyze_security(tmp_path):
     result = subprocess.run([exe, "security", "--offline=yes", str(unit)], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     match = re.search(r"Overall exposure level for \S+: ([\d.]+)", result.stdout)
     if match is None:
-        pytest.skip(f"systemd-analyze security --offline unsupported here: {result.stderr.strip()[:200]}")
+        pytest.skip(reason=f"systemd-analyze security --offline unsupported here: {result.stderr.strip()[:200]}")
     assert float(match[1]) <= 2.5, result.stdout  # 1.8 with systemd 252
 
 
@@ -292,10 +292,10 @@ def test_udev_rule_syntax():
 def test_udevadm_verify():
     udevadm = shutil.which("udevadm")
     if udevadm is None:
-        pytest.skip("udevadm not installed")
+        pytest.skip(reason="udevadm not installed (Debian: udev): the rule is checked only by the syntax test")
     probe = subprocess.run([udevadm, "verify", "--help"], capture_output=True, text=True)
     if probe.returncode != 0:
-        pytest.skip("udevadm has no verify command (systemd < 254)")
+        pytest.skip(reason="udevadm has no verify command (systemd < 254)")
     result = subprocess.run([udevadm, "verify", "--no-summary", str(RULE)], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0 and not result.stderr.strip(), result.stdout + result.stderr
 
