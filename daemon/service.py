@@ -203,7 +203,7 @@ class Daemon:
 
     def _control_handlers(self) -> dict[str, Callable[[dict], dict]]:
         return {
-            "status": lambda req: self.status(self._rates),
+            "status": lambda req: self.status(),
             "reset-heading": self._reset_heading,
             "record-start": lambda req: {"path": self.start_recording()},
             "record-stop": lambda req: self.stop_recording(),
@@ -244,8 +244,7 @@ class Daemon:
         old = self.pipeline
         pipe = Pipeline(model, self.config.runtime)
         pipe.warm_up()
-        for frame in old.flush(time.monotonic_ns()):  # the old model's last, open frame
-            self._publish(frame)
+        self._publish_all(old.flush(time.monotonic_ns()))  # the old model's last, open frame
         pipe.seq, pipe.epoch, pipe.empty_frames = old.seq, old.epoch, old.empty_frames  # its first frame is a reset: epoch + 1
         pipe.re_anchor(old.reconstructor.root_position.copy(), old.reconstructor.heading)
         self.pipeline, self.model, self.model_spec = pipe, model, spec
@@ -302,14 +301,14 @@ class Daemon:
             samples = sensor.read(timeout=max(0.0, min(next_tick - now, TICK_S)))
             self._record(samples)
             for sample in samples:
-                self._guarded("processing a sample", lambda: [self._publish(f) for f in self.pipeline.push(sample)])
+                self._guarded("processing a sample", lambda: self._publish_all(self.pipeline.push(sample)))
             if samples:
                 last_sample_ns = samples[-1].receive_ns
             elif last_sample_ns and time.monotonic_ns() - last_sample_ns > silent_after_ns:
                 # The sensor went silent: publish its last frame now, not when (if) it is back.
                 flush_ns = time.monotonic_ns()
                 self._record_flush(flush_ns)
-                self._guarded("closing the last frame", lambda: [self._publish(f) for f in self.pipeline.flush(flush_ns)])
+                self._guarded("closing the last frame", lambda: self._publish_all(self.pipeline.flush(flush_ns)))
                 last_sample_ns = 0
             now = time.monotonic()
             if now >= next_tick:
@@ -327,10 +326,10 @@ class Daemon:
             if now >= next_status:
                 counters = sensor.counters
                 span = max(now - last[0], 1e-9)
-                rates = self._rates = ((counters.samples - last[1]) / span, (self.frames - last[2]) / span)
+                self._rates = ((counters.samples - last[1]) / span, (self.frames - last[2]) / span)
                 last = (now, counters.samples, self.frames)
                 pub.send_meta()
-                status = self.status(rates)
+                status = self.status()
                 pub.send("status", status)
                 self.notifier.status(
                     f"{status['state']}: in {status['input_rate_hz']:.0f} Hz, out {status['output_rate_hz']:.1f} Hz, "
@@ -350,6 +349,10 @@ class Daemon:
                 self._error_kinds.add(kind)
                 log.exception("%s (counted in status.errors; later ones of this kind are not logged)", kind)
 
+    def _publish_all(self, frames: list[Frame]) -> None:
+        for frame in frames:
+            self._publish(frame)
+
     def _publish(self, frame: Frame) -> None:
         fields = pose_fields(frame, self.session, time.time_ns() - time.monotonic_ns())
         fields["t_publish_ns"] = time.time_ns()
@@ -360,8 +363,9 @@ class Daemon:
             self.publisher.send("imu", imu_fields(frame))
         self.frames += 1
 
-    def status(self, rates: tuple[float, float] = (0.0, 0.0)) -> dict[str, Any]:
-        """The ``status`` message's fields now."""
+    def status(self) -> dict[str, Any]:
+        """The ``status`` message's fields now (the rates are those of the last interval)."""
+        rates = self._rates
         c = self.sensor.counters
         lat, inf = self.latency_ms.summary(), self.inference_ms.summary()
         return {
