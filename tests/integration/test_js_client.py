@@ -9,6 +9,7 @@ links to that cache.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import json
@@ -235,17 +236,29 @@ def fake_pose(seq: int, session: str, joints: int = len(JOINTS)) -> dict:
     }
 
 
-def test_js_client_survives_bad_input(client):
+@contextlib.contextmanager
+def fake_daemon(folder: Path, *args: str):
+    """The JS client subscribed to an XPUB socket of the test's own; yields the
+    socket, the client and its subscription message once it has arrived (PUB drops
+    what it sends before a subscriber's subscription arrives)."""
     ctx = zmq.Context()
     pub = ctx.socket(zmq.XPUB)
     pub.setsockopt(zmq.LINGER, 0)
     port = pub.bind_to_random_port("tcp://127.0.0.1")
-    js = Client(client, "--endpoint", f"tcp://127.0.0.1:{port}", "--subject", SUBJECT, "--count", "30", "--json")
+    js = Client(folder, "--endpoint", f"tcp://127.0.0.1:{port}", *args)
     try:
-        # PUB drops what it sends before a subscriber's subscription arrives: wait for it.
         if not pub.poll(30_000):
             pytest.fail(f"no subscription from the JS client within 30 s: {js.stderr()[-2000:]}")
-        assert pub.recv() == b"\x01gaitcast/" + SUBJECT.encode() + b"/"
+        yield pub, js, pub.recv()
+    finally:
+        js.kill()
+        pub.close(0)
+        ctx.term()
+
+
+def test_js_client_survives_bad_input(client):
+    with fake_daemon(client, "--subject", SUBJECT, "--count", "30", "--json") as (pub, js, subscription):
+        assert subscription == b"\x01gaitcast/" + SUBJECT.encode() + b"/"
 
         topic = wire.topic(SUBJECT, "pose")
         session = "fake0001"
@@ -277,10 +290,6 @@ def test_js_client_survives_bad_input(client):
                 pub.send_multipart(wire.encode(SUBJECT, "pose", fake_pose(s, sess)))
             time.sleep(0.002)
         code, lines, err = js.finish(timeout=30)
-    finally:
-        js.kill()
-        pub.close(0)
-        ctx.term()
 
     assert code == 0, err[-3000:]
     poses = [line for line in lines if line["kind"] == "pose"]
@@ -302,22 +311,10 @@ def test_js_client_reads_the_v1_fixture_files(client, fixtures):
     """The v1 fixtures every decoder must keep reading (tests/fixtures/wire_v1),
     sent byte for byte: good ones decoded as Python decodes them, bad ones skipped."""
     v1 = {p.stem: msgpack.unpackb(p.read_bytes()) for p in (fixtures / "wire_v1").glob("*.msgpack")}
-    ctx = zmq.Context()
-    pub = ctx.socket(zmq.XPUB)
-    pub.setsockopt(zmq.LINGER, 0)
-    port = pub.bind_to_random_port("tcp://127.0.0.1")
-    js = Client(client, "--endpoint", f"tcp://127.0.0.1:{port}", "--count", "2", "--json")
-    try:
-        if not pub.poll(30_000):
-            pytest.fail(f"no subscription from the JS client within 30 s: {js.stderr()[-2000:]}")
-        pub.recv()
+    with fake_daemon(client, "--count", "2", "--json") as (pub, js, _):
         for name in ("meta", "bad_pose_v2", "bad_pose_garbled", "bad_pose_short_rot", "pose_future", "pose", "pose_minimal"):
             pub.send_multipart(v1[name])
         code, lines, err = js.finish(timeout=30)
-    finally:
-        js.kill()
-        pub.close(0)
-        ctx.term()
     assert code == 0, err[-3000:]
     poses = [line for line in lines if line["kind"] == "pose"]
     assert len(poses) == 2
