@@ -385,7 +385,9 @@ def choose_k(model: HierarchicalModel, validation: list[Take], frames: int) -> d
 def train(paths: list[str], config: TrainConfig = TrainConfig(), command: str = "", show_progress: bool = True) -> tuple[HierarchicalModel, dict]:
     """Train a model from BVH takes; returns the model (unsaved) and a summary."""
     started = time.perf_counter()
-    paths = sorted(set(paths))
+    # Ordered by file name, not full path: a take's index seeds its sensor noise and
+    # the holdout split, so the same takes must give the same model wherever they live.
+    paths = sorted(set(paths), key=lambda p: (os.path.basename(p), p))
     train_paths, val_paths = split_takes(paths, config.holdout, config.seed)
     takes, val_takes, skeleton = [], [], None
     for i, path in enumerate(progress(paths, desc="preparing takes", unit="take", enabled=show_progress)):

@@ -45,6 +45,27 @@ def test_trained_model_has_walk_and_run_phases_and_the_licence(small_model):
     assert model.inconsistency() is None
 
 
+def test_the_same_takes_give_the_same_model_wherever_they_live(fixtures, tmp_path):
+    """A take's place in the training order seeds its sensor noise and the holdout
+    split, so the order must not follow the directories (a wheel install and a
+    checkout put the bundled walk before or after the test fixtures)."""
+    import shutil
+
+    from gaitcast.models.samples import resolve_bvh
+    from gaitcast.models.training import TrainConfig, train
+
+    takes = {"walk.bvh": resolve_bvh("sample:walk"), "bandai_run.bvh": str(fixtures / "bandai_run.bvh")}
+    models = []
+    for layout in (("a", "b"), ("b", "a")):
+        paths = []
+        for (name, source), folder in zip(takes.items(), layout):
+            (tmp_path / "-".join(layout) / folder).mkdir(parents=True, exist_ok=True)
+            paths.append(shutil.copy(source, tmp_path / "-".join(layout) / folder / name))
+        models.append(train([str(p) for p in paths], TrainConfig(holdout=0.0), show_progress=False)[0])
+    for name in SCHEMA:
+        np.testing.assert_array_equal(models[0].arrays[name], models[1].arrays[name], err_msg=name)
+
+
 @pytest.mark.parametrize("transitions", [Transitions(), Transitions(0.2, 0.7, 0.1, 0.9, 0.05, 0.05), Transitions(0.5, 0.5, 0.0, 1.0, 0.0, 0.0)])
 def test_transition_rows_sum_to_one_and_the_fast_step_equals_the_matrix(small_model, transitions):
     model, _ = small_model

@@ -58,14 +58,15 @@ def test_an_hour_of_input_with_dropouts_stays_finite_and_recovers(small_model, w
         if not (np.isfinite(pose.rotations).all() and np.isfinite(pose.root_position).all() and np.isfinite(rec._alpha).all()):
             bad += 1
     assert bad == 0, f"seed {seed}"
-    # After the hour, 4 s of clean walking (frames the model explains: the take's
-    # first second is before its first modelled cycle) are followed again: the
-    # hour is forgotten, the pose is a fresh reconstructor's, confidence is back up.
+    # After the hour, 4 s of clean walking (the take's first second is before its
+    # first modelled cycle) are followed again: the hour is forgotten, pose and
+    # confidence are a fresh reconstructor's. (How confident that is depends on the
+    # model and on the take's simulated mounting, which is not this test's subject.)
     fresh = Reconstructor(model)
     for y in walk[60:180]:
         pose, expected = rec.step(y), fresh.step(y)
     assert np.abs(np.abs((pose.rotations * expected.rotations).sum(axis=1)) - 1.0).max() < 1e-6
-    assert pose.confidence > 0.5 and expected.confidence > 0.5
+    assert pose.confidence == pytest.approx(expected.confidence, abs=1e-4)  # its 0.3 s smoothing keeps ~1e-6 of the start
 
 
 def test_a_dropout_is_survived_and_followed_by_recovery(default_model, walk_and_run):
