@@ -8,8 +8,8 @@ take (or read from an IMU file) in a loop, and injects faults on request.
 Fault options: ``--corrupt-rate P`` (each sent byte altered with probability P),
 ``--drop-rate P`` (each sent byte lost), ``--garbage-at-connect`` (random bytes before
 anything else), ``--already-streaming`` (a committed session streaming, without
-header, since power-up), ``--timestamp-near-wrap`` (the u32 microsecond clock wraps
-3 s after start), ``--overflow-after S`` (streaming stops silently after S s, as the
+header, since power-up), ``--timestamp-near-wrap [S]`` (the u32 microsecond clock
+wraps S s after start, default 3), ``--overflow-after S`` (streaming stops silently after S s, as the
 firmware does when its buffer overflows), ``--vanish-after S --vanish-for S`` (the
 sensor is unplugged and plugged back: the port disappears, then the sensor restarts
 from its committed settings with its clock at zero). A software reset (0xE2) makes
@@ -39,12 +39,14 @@ import numpy as np
 
 from gaitcast.argtypes import positive_float, probability
 from gaitcast.daemon.emulator import U32, EmulatedSensor, Settings
+from gaitcast.daemon.emulator_tss3 import EmulatedSensor3, Settings3
 from gaitcast.errors import ConfigError, DeviceError
 from gaitcast.models.bvh import read_bvh
 from gaitcast.models.imu_io import load_imu
 from gaitcast.models.samples import resolve_bvh
 from gaitcast.models.virtual_imu import NoiseModel, synthesize_imu
 from gaitcast.protocol import threespace as ts
+from gaitcast.protocol import tss3
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +59,7 @@ class Faults:
     drop_rate: float = 0.0
     garbage_at_connect: bool = False
     already_streaming: bool = False
-    timestamp_near_wrap: bool = False
+    timestamp_near_wrap: float | None = None  # seconds after power-up the u32 clock wraps
     overflow_after: float | None = None
     vanish_after: float | None = None
     vanish_for: float = 3.0
@@ -314,6 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", choices=NoiseModel.LEVELS, default="low", help="sensor noise on the synthesised IMU")
     p.add_argument("--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT (0: any free port) instead of a pty")
     p.add_argument("--link", help="symlink path for the pty (default: in a new temporary folder)")
+    p.add_argument("--firmware", choices=("2", "3"), default="2", help="protocol generation: 2 (2.x, big-endian) or 3 (TSS firmware 3, what Yost's yostlabs API speaks)")
     p.add_argument("--serial-number", type=lambda s: int(s, 16), default=0x1234ABCD, help="hex serial number")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=positive_float, help="exit after this many seconds")
@@ -321,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--drop-rate", type=probability, default=0.0, metavar="P")
     p.add_argument("--garbage-at-connect", action="store_true")
     p.add_argument("--already-streaming", action="store_true")
-    p.add_argument("--timestamp-near-wrap", action="store_true")
+    p.add_argument("--timestamp-near-wrap", type=positive_float, nargs="?", const=3.0, metavar="S", help="the u32 clock wraps S s after start (default 3)")
     p.add_argument("--overflow-after", type=positive_float, metavar="S")
     p.add_argument("--vanish-after", type=positive_float, metavar="S")
     p.add_argument("--vanish-for", type=positive_float, default=3.0, metavar="S")
@@ -347,16 +350,18 @@ def main(argv: list[str] | None = None) -> int:
         vanish_after=args.vanish_after,
         vanish_for=args.vanish_for,
     )
-    committed = Settings()
-    if faults.already_streaming:
-        # A previous user committed a running session (no header, 200 Hz) to flash.
-        committed = Settings(slots=ts.slots_bytes(ts.DRIVER_SLOTS), timing=(5000, 0xFFFFFFFF, 0), stream_at_boot=True)
+    if args.firmware == "3":
+        kind, settings, slots = EmulatedSensor3, Settings3, ts.DRIVER_SLOTS + (tss3.EMPTY_SLOT,) * (tss3.MAX_SLOTS - len(ts.DRIVER_SLOTS))
+    else:
+        kind, settings, slots = EmulatedSensor, Settings, ts.slots_bytes(ts.DRIVER_SLOTS)
+    # --already-streaming: a previous user committed a running session (no header, 200 Hz) to flash.
+    committed = settings(slots=slots, timing=(5000, 0xFFFFFFFF, 0), stream_at_boot=True) if faults.already_streaming else settings()
     now = time.monotonic()
-    sensor = EmulatedSensor(
+    sensor = kind(
         stream,
         serial_number=args.serial_number,
         boot_time=now,
-        timestamp_base=(U32 - 3_000_000) if faults.timestamp_near_wrap else 0,
+        timestamp_base=(U32 - int(faults.timestamp_near_wrap * 1e6)) if faults.timestamp_near_wrap else 0,
         committed=committed,
         filter_rate=args.filter_rate or 0.0,
         drift_ppm=args.drift_ppm,
@@ -382,7 +387,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def ready(url: str) -> None:
         print(url, flush=True)
-        log.info("emulating a 3-Space (serial %08X) at %s, %d samples at %g Hz looped", sensor.serial_number, url, len(stream), stream.rate)
+        log.info("emulating a 3-Space firmware %s (serial %08X) at %s, %d samples at %g Hz looped", args.firmware, sensor.serial_number, url, len(stream), stream.rate)
 
     try:
         stats = run_emulator(sensor, port, faults, seed=args.seed, duration=args.duration, ready=ready, should_stop=lambda: stop["now"])

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from gaitcast.daemon.sensor import ThreeSpaceSensor
+from gaitcast.daemon.sensor import FIRMWARE_CHOICES, ThreeSpaceSensor
 from gaitcast.models.decimate import Decimator
 from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_frame_features, imu_sample_channels
 from gaitcast.argtypes import positive_float
@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gaitcast imu", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--serial-url", required=True, help="pyserial URL: /dev/ttyACM0, socket://host:port, an emulator's pty")
     p.add_argument("--rate", type=positive_float, default=200.0, help="native streaming rate, Hz (default 200)")
+    p.add_argument("--firmware", choices=FIRMWARE_CHOICES, default="auto", help="protocol generation: auto (detect), 2 or 3")
     p.add_argument("--duration", type=positive_float, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end instead of a live table")
     return p
@@ -34,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     config = ImuFeatureConfig()
     decimator = Decimator(config.sample_channels, FRAME_RATE)
-    sensor = ThreeSpaceSensor(args.serial_url, rate=args.rate)
+    sensor = ThreeSpaceSensor(args.serial_url, rate=args.rate, firmware=args.firmware)
     frames = 0
     first_time = last_time = None
     monotonic_ok = True

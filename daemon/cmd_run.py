@@ -17,6 +17,7 @@ import sys
 
 from gaitcast.argtypes import positive_float
 from gaitcast.daemon.config import load_config, to_toml
+from gaitcast.daemon.sensor import FIRMWARE_CHOICES
 from gaitcast.daemon.service import Daemon
 
 log = logging.getLogger(__name__)
@@ -30,6 +31,7 @@ def build_parser(prog: str = "gaitcast run") -> argparse.ArgumentParser:
     p.add_argument("--subject", help="subject id in topics (overrides subject)")
     p.add_argument("--bind", action="append", help="ZeroMQ endpoint to publish on; repeat for several (overrides publish.bind)")
     p.add_argument("--rate", type=positive_float, help="sensor's native rate, Hz (overrides sensor.rate_hz)")
+    p.add_argument("--firmware", choices=FIRMWARE_CHOICES, help="sensor protocol generation (overrides sensor.firmware; default auto)")
     p.add_argument("--control", help="control channel endpoint, '' for none (overrides control.bind)")
     p.add_argument("--check-config", action="store_true", help="print the effective configuration (TOML, or JSON with --json) and exit")
     p.add_argument("--json", action="store_true", help="with --check-config: JSON instead of TOML")
@@ -41,7 +43,7 @@ def overrides(args: argparse.Namespace) -> dict:
     """The command line's overrides as dotted config keys."""
     pairs = {
         "sensor.url": args.serial_url, "model.path": args.model, "subject": args.subject, "publish.bind": args.bind,
-        "sensor.rate_hz": args.rate, "control.bind": args.control,
+        "sensor.rate_hz": args.rate, "sensor.firmware": args.firmware, "control.bind": args.control,
     }
     return {k: v for k, v in pairs.items() if v is not None}
 

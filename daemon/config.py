@@ -19,6 +19,7 @@ from typing import Any
 
 from gaitcast.errors import ConfigError, ProtocolError
 from gaitcast.models.runtime import RuntimeConfig
+from gaitcast.protocol.tss3 import FIRMWARE_CHOICES
 from gaitcast.protocol.wire import check_subject
 
 
@@ -32,6 +33,9 @@ class SensorConfig:
     """Native streaming rate (1 to 1000 Hz)."""
     stall_timeout_s: float = 1.0
     """Seconds without a packet before the driver reconnects."""
+    firmware: str = "auto"
+    """Protocol generation: ``auto`` (detected on every connect), ``2`` (firmware
+    2.x) or ``3`` (TSS firmware 3; needs the ``tss3`` extra)."""
 
 
 @dataclass
@@ -212,6 +216,8 @@ def load_config(path: str | os.PathLike | None = None, overrides: dict[str, Any]
         raise ConfigError(f"{where}: subject: {e}") from None
     if not 1.0 <= config.sensor.rate_hz <= 1000.0:
         raise ConfigError(f"{where}: sensor.rate_hz {config.sensor.rate_hz}: a 3-Space streams at 1 to 1000 Hz")
+    if config.sensor.firmware not in FIRMWARE_CHOICES:
+        raise ConfigError(f"{where}: sensor.firmware {config.sensor.firmware!r}: one of {', '.join(FIRMWARE_CHOICES)}")
     if not config.publish.bind:
         raise ConfigError(f"{where}: publish.bind: at least one endpoint")
     for i, endpoint in enumerate(config.publish.bind):

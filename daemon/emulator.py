@@ -39,8 +39,6 @@ FIRMWARE_VERSION = b"01Jan2016A00"
 # Padded so both official APIs' slicings ([4:-8] and [4:-10], stripped) read "USB".
 HARDWARE_VERSION = b"TSS-USB".ljust(24) + b"v2.0".ljust(8)
 NORTH_FIELD = np.array([0.0, -0.35, 0.25])  # gauss, world frame: dipping towards +Z
-AXIS_ORDERS = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
-ACCEL_RANGE_G = (2.0, 4.0, 8.0)
 GYRO_RANGE_DPS = (250.0, 500.0, 2000.0)
 # Setters that store one byte after a range check: id -> (setting, largest value).
 _RANGED = {
@@ -76,11 +74,11 @@ class Settings:
 def _axis_matrix(directions: int) -> np.ndarray:
     """Matrix taking gaitcast-frame vectors to the sensor's output axes."""
     natural = np.diag([-1.0, 1.0, 1.0])
-    order = AXIS_ORDERS[directions & 0x07] if (directions & 0x07) < 6 else AXIS_ORDERS[0]
+    order = ts.AXIS_ORDERS[directions & 0x07] if (directions & 0x07) < 6 else ts.AXIS_ORDERS[0]
     swap = np.zeros((3, 3))
     for out_axis, in_axis in enumerate(order):
         swap[out_axis, in_axis] = 1.0
-    signs = np.array([-1.0 if directions & 0x20 else 1.0, -1.0 if directions & 0x10 else 1.0, -1.0 if directions & 0x08 else 1.0])
+    signs = np.array([-1.0 if directions & bit else 1.0 for bit in ts.AXIS_NEGATE])
     return (signs[:, None] * swap) @ natural
 
 
@@ -104,6 +102,8 @@ class EmulatedSensor:
     drift_ppm : float
         How much faster than the host the sensor's clock runs.
     """
+
+    STREAM_ECHO = ts.STREAM_ECHO
 
     source: ImuStream
     serial_number: int = 0x1234ABCD
@@ -154,14 +154,21 @@ class EmulatedSensor:
         looped, clipped to the configured ranges as the real sensor's would be."""
         s = self.source
         i = int(round((now - self.boot_time) * s.rate)) % len(s)
-        g = ACCEL_RANGE_G[self.settings.accel_range] * GRAVITY
-        w = np.radians(GYRO_RANGE_DPS[self.settings.gyro_range])
+        g, w = self._ranges()
         return np.clip(s.accel[i], -g, g), np.clip(s.gyro[i], -w, w), s.quat[i]
+
+    def _ranges(self) -> tuple[float, float]:
+        """Accelerometer (m/s^2) and gyro (rad/s) full scale."""
+        return ts.ACCEL_RANGE_G[self.settings.accel_range] * GRAVITY, float(np.radians(GYRO_RANGE_DPS[self.settings.gyro_range]))
+
+    def _axes(self) -> np.ndarray:
+        """Matrix taking gaitcast-frame vectors to the output axes."""
+        return _axis_matrix(self.settings.axis_directions)
 
     def _values(self, command_id: int, now: float) -> tuple:
         """The result of a data command, in the output axes."""
         accel, gyro, q = self._sample(now)
-        m = _axis_matrix(self.settings.axis_directions)
+        m = self._axes()
         det = float(np.linalg.det(m))
 
         def vec(v: np.ndarray) -> tuple:
@@ -304,7 +311,7 @@ class EmulatedSensor:
             due = self._next_due
             data = self._stream_data(due)
             if self.stream_header:
-                out += self._header(ts.STREAM_ECHO, True, data, due)
+                out += self._header(self.STREAM_ECHO, True, data, due)
             out += data
             # Due times from the packet count, not a running sum: no drift, no float creep.
             self._sent += 1

@@ -1,24 +1,31 @@
-"""The 3-Space driver (firmware 2.x) over any pyserial URL.
+"""The 3-Space driver over any pyserial URL, for both protocol generations.
 
 ``/dev/ttyACM0``, ``socket://127.0.0.1:7000`` or an emulator's pty all work: the
 device is a URL (``serial.serial_for_url``). A reader thread owns the port:
 
-1. connect: stop any running session (``F7 56 56``) and drain until the port is
-   quiet; identify with firmware version, hardware version and serial number (bare
-   F7 replies, each checked and retried); set the response header to 0x4F and read
-   it back; from then on every command uses F9 and its framed reply: stream slots
-   (untared orientation, corrected gyro, corrected accelerometer), timing (interval
-   from the native rate, forever, no delay), axis directions (0x20: gaitcast's
-   right-handed sensor frame), start streaming.
-2. stream: blocking reads with a short timeout, bytes fed to the sans-I/O parser
-   (:class:`gaitcast.protocol.threespace.ResponseParser`), stream packets turned
-   into :class:`ImuSample` (m/s^2, rad/s, w-first quaternion, sensor time unwrapped
-   and validated, mapped to the host's monotonic clock).
-3. trouble: a vanished port, a read error or no packet for ``stall_timeout``
+1. connect: stop any running session (``F7 56 56``, the same bytes for both
+   generations) and drain until the port is quiet; then tell the generations apart
+   (:meth:`ThreeSpaceSensor.detect`, unless ``firmware`` names one): a 2.x sensor
+   answers ``F7 DF DF`` (firmware version) with a ``ddMonYYYY`` date, firmware 3
+   answers the settings probe ``UUU?UUU`` with ``<KEY_ERROR>``.
+2. firmware 2.x: identify with firmware version, hardware version and serial number
+   (bare F7 replies, each checked and retried); set the response header to 0x4F and
+   read it back; from then on every command uses F9 and its framed reply: stream
+   slots (untared orientation, corrected gyro, corrected accelerometer), timing
+   (interval from the native rate, forever, no delay), axis directions (0x20:
+   gaitcast's right-handed sensor frame), start streaming. Bytes are fed to the
+   sans-I/O parser (:class:`gaitcast.protocol.threespace.ResponseParser`).
+   Firmware 3: Yost's official API does set-up and framing
+   (:mod:`gaitcast.daemon.sensor_tss3`, the ``tss3`` extra) with the same slots.
+3. stream: blocking reads with a short timeout, stream packets turned into
+   :class:`ImuSample` (m/s^2, rad/s, w-first quaternion, sensor time unwrapped and
+   validated, mapped to the host's monotonic clock), the same for both generations.
+4. trouble: a vanished port, a read error or no packet for ``stall_timeout``
    (the firmware stops silently on overflow) ends the session; the thread reports
    ``reconnecting`` and retries with exponential backoff, forever, until stopped.
 
-Every wait has a deadline; nothing sleeps in the hope that bytes will have arrived.
+Every wait has a deadline and sees stop (inside Yost's API too: its port checks);
+nothing sleeps in the hope that bytes will have arrived.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import asdict, dataclass
+from typing import Protocol
 
 import numpy as np
 import serial
@@ -40,6 +48,7 @@ from gaitcast.daemon.sensor_clock import HostClockMap, SensorTimeline
 from gaitcast.errors import DeviceError
 from gaitcast.models.virtual_imu import GRAVITY
 from gaitcast.protocol import threespace as ts
+from gaitcast.protocol import tss3
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +56,56 @@ SLOTS = ts.DRIVER_SLOTS
 STREAM_FORMAT = ">" + ts.slots_result_format(SLOTS)
 STREAM_SIZE = struct.calcsize(STREAM_FORMAT)
 AXIS_GAITCAST = 0x20  # natural XYZ with X negated: +X left, +Y up the shin, +Z anterior
+FIRMWARE_CHOICES = tss3.FIRMWARE_CHOICES
+
+
+def _is_firmware_date(reply: bytes) -> bool:
+    """A 2.x firmware version starts with its build date, ``ddMonYYYY``."""
+    try:
+        time.strptime(reply[:9].decode("ascii"), "%d%b%Y")
+        return True
+    except (ValueError, UnicodeDecodeError):
+        return False
+
+
+def _read_for(port: serial.SerialBase, timeout: float, enough) -> bytes:
+    """Bytes read until ``enough(bytes)`` or ``timeout`` seconds."""
+    data = bytearray()
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not enough(data):
+        data += port.read(max(1, port.in_waiting))
+    return bytes(data)
+
+
+class _Session(Protocol):
+    """A streaming session (:class:`_Stream2x`, or the firmware 3 ``Tss3Session``):
+    its packets, and its count of framing trouble."""
+
+    corrupt_bytes: int
+    resyncs: int
+
+    def poll(self) -> list[tuple[int, tuple]]: ...
+
+
+class _Stream2x:
+    """Stream packets of a configured 2.x session, as (timestamp, values)."""
+
+    def __init__(self, port: serial.SerialBase, parser: ts.ResponseParser, early: list[ts.Response]) -> None:
+        self.port, self.parser, self._early = port, parser, early
+
+    @property
+    def corrupt_bytes(self) -> int:
+        return self.parser.corrupt_bytes
+
+    @property
+    def resyncs(self) -> int:
+        return self.parser.resyncs
+
+    def poll(self) -> list[tuple[int, tuple]]:
+        """Packets read within one port timeout (first those that came with the start ack)."""
+        responses, self._early = self._early, []
+        responses += [r for r in self.parser.feed(self.port.read(max(1, self.port.in_waiting))) if r.is_stream]
+        return [(r.timestamp or 0, struct.unpack(STREAM_FORMAT, r.data)) for r in responses]
 
 
 class SensorState(str, enum.Enum):
@@ -89,6 +148,7 @@ class SensorInfo:
     firmware: str
     hardware: str
     serial: str
+    generation: int = 2  # protocol generation: 2 (firmware 2.x) or 3 (TSS firmware 3)
 
 
 @dataclass
@@ -142,6 +202,8 @@ class ThreeSpaceSensor:
         First and largest wait between reconnect attempts, seconds.
     buffer : int
         Samples held for the consumer; older ones are dropped (and counted).
+    firmware : str
+        ``"auto"`` (detect on every connect), ``"2"`` or ``"3"``.
     """
 
     def __init__(
@@ -155,9 +217,16 @@ class ThreeSpaceSensor:
         stall_timeout: float = 1.0,
         backoff: tuple[float, float] = (0.2, 5.0),
         buffer: int = 4096,
+        firmware: str = "auto",
     ) -> None:
         if not 1.0 <= rate <= 1000.0:
             raise ValueError(f"rate {rate} Hz: a 3-Space streams at 1 to 1000 Hz")
+        if firmware not in FIRMWARE_CHOICES:
+            raise ValueError(f"firmware {firmware!r}: one of {', '.join(FIRMWARE_CHOICES)}")
+        if not 0 <= accel_range < len(ts.ACCEL_RANGE_G):
+            raise ValueError(f"accel_range {accel_range}: 0, 1 or 2 ({', '.join(f'{g:g}' for g in ts.ACCEL_RANGE_G)} g)")
+        tss3.axis_order(axis_directions)  # a byte firmware 3 can be given too (raises otherwise)
+        self.firmware = firmware
         self.url = url
         self.rate = rate
         self.axis_directions = axis_directions
@@ -169,8 +238,8 @@ class ThreeSpaceSensor:
         self.info: SensorInfo | None = None
         self.last_error: str | None = None
         self._own = SensorCounters()  # what the driver counts itself
-        self._parser: ts.ResponseParser | None = None  # this session's
-        self._closed = (0, 0)  # corrupt bytes and resyncs of earlier sessions' parsers
+        self._framing: _Session | ts.ResponseParser | None = None  # what counts this session's corrupt bytes, resyncs
+        self._closed = (0, 0)  # corrupt bytes and resyncs of earlier sessions
         self._timeline = SensorTimeline(1.0 / rate)
         self._clock = HostClockMap()
         self._samples: deque[ImuSample] = deque()
@@ -187,9 +256,9 @@ class ThreeSpaceSensor:
     def counters(self) -> SensorCounters:
         """A snapshot of every counter (read from any thread)."""
         c = dataclasses.replace(self._own)
-        parser = self._parser
-        c.corrupt_bytes = self._closed[0] + (parser.corrupt_bytes if parser else 0)
-        c.resyncs = self._closed[1] + (parser.resyncs if parser else 0)
+        framing = self._framing
+        c.corrupt_bytes = self._closed[0] + (framing.corrupt_bytes if framing else 0)
+        c.resyncs = self._closed[1] + (framing.resyncs if framing else 0)
         tl = self._timeline
         c.timestamp_rejects, c.timestamp_wraps, c.duplicates, c.gaps = tl.rejected, tl.wraps, tl.duplicates, tl.gaps
         c.corrupt = c.resyncs + c.timestamp_rejects
@@ -281,20 +350,20 @@ class ThreeSpaceSensor:
         port = serial.serial_for_url(self.url, baudrate=115200, timeout=self.read_timeout, write_timeout=1.0)
         try:
             self._stop_and_drain(port)
-            self.info = self._identify(port)
-            parser, early = self._configure(port)
+            generation = self.detect(port) if self.firmware == "auto" else int(self.firmware)
+            stream = self._start_tss3(port) if generation == 3 else self._start_2x(port)
             if self._last_sample_ns is not None:
                 self._timeline.restart((time.monotonic_ns() - self._last_sample_ns) / 1e9)
                 self._own.reconnects += 1
             self._clock.reset()
             self.state = SensorState.STREAMING
             self._streamed = True
-            log.info("%s: streaming %g Hz from %s serial %s", self.url, self.rate, self.info.hardware, self.info.serial)
-            self._stream(port, parser, early)
+            log.info("%s: streaming %g Hz from %s (firmware %s) serial %s", self.url, self.rate, self.info.hardware, self.info.firmware, self.info.serial)
+            self._stream(stream)
         finally:
-            if self._parser is not None:
-                self._closed = (self._closed[0] + self._parser.corrupt_bytes, self._closed[1] + self._parser.resyncs)
-                self._parser = None
+            if self._framing is not None:
+                self._closed = (self._closed[0] + self._framing.corrupt_bytes, self._closed[1] + self._framing.resyncs)
+                self._framing = None
             if self._stop.is_set():
                 try:
                     port.write(ts.build_command("stop_streaming", header=False))
@@ -326,6 +395,36 @@ class ThreeSpaceSensor:
                 last_data = time.monotonic()
         port.reset_input_buffer()
 
+    def detect(self, port: serial.SerialBase, tries: int = 3, timeout: float = 0.3) -> int:
+        """The protocol generation of the (quiet) device on ``port``: 2 or 3.
+
+        Raises DeviceError naming both probes and what came back when neither
+        generation answers (or a firmware 3 sensor sits in its bootloader).
+        """
+        answers: dict[str, bytes] = {"2.x": b"", "3": b""}
+        for _ in range(tries):
+            self._check_stop()
+            port.reset_input_buffer()
+            port.write(ts.build_command("get_firmware_version", header=False))
+            reply = _read_for(port, timeout, lambda b: len(b) >= 12)
+            answers["2.x"] = reply or answers["2.x"]
+            if len(reply) == 12 and _is_firmware_date(reply):
+                return 2
+            self._check_stop()
+            port.reset_input_buffer()
+            port.write(tss3.PROBE)
+            reply = _read_for(port, timeout, lambda b: b"\r\n" in b or b.startswith(b"OK"))
+            answers["3"] = reply or answers["3"]
+            if tss3.KEY_ERROR.encode() in reply:
+                return 3
+            if reply.startswith(b"OK"):
+                raise DeviceError("a firmware 3 sensor in its bootloader answered: boot its firmware (Yost's 3-Space Suite) and retry")
+        raise DeviceError(
+            "no 3-Space protocol answered: tried firmware 2.x (F7 DF DF, get firmware version: "
+            f"got {answers['2.x'][:24]!r}) and firmware 3 (UUU?UUU settings probe: got {answers['3'][:24]!r}), "
+            f"{tries} times each; check the device path, that nothing else holds the port, and the sensor's power"
+        )
+
     def _bare(self, port: serial.SerialBase, name: str, timeout: float = 0.5) -> bytes:
         """Send an F7 command and read its fixed-size reply, within ``timeout``."""
         cmd = ts.command(name)
@@ -355,14 +454,7 @@ class ThreeSpaceSensor:
         raise DeviceError(f"{name}: no consistent valid answer in {tries * 2} tries (last {reply!r})")
 
     def _identify(self, port: serial.SerialBase) -> SensorInfo:
-        def firmware_ok(b: bytes) -> bool:
-            try:
-                time.strptime(b[:9].decode("ascii"), "%d%b%Y")
-                return True
-            except (ValueError, UnicodeDecodeError):
-                return False
-
-        firmware = self._checked(port, "get_firmware_version", firmware_ok)
+        firmware = self._checked(port, "get_firmware_version", _is_firmware_date)
         hardware = self._checked(port, "get_hardware_version", lambda b: b.startswith(b"TSS-"))
         serial_no = self._checked(port, "get_serial_number", lambda b: True)
         # Set the header bare (which bitfield frames the reply to 0xDD is unverified),
@@ -404,43 +496,60 @@ class ThreeSpaceSensor:
                 return stream
         raise DeviceError(f"no reply to {name} after {tries} tries")
 
-    def _configure(self, port: serial.SerialBase) -> tuple[ts.ResponseParser, list[ts.Response]]:
-        """Slots, timing, axes, range, start; returns the parser and any early stream packets."""
+    def _start_2x(self, port: serial.SerialBase) -> _Stream2x:
+        """Identify, then slots, timing, axes, range, start: a streaming 2.x session."""
+        self.info = self._identify(port)
         parser = ts.ResponseParser(ts.DRIVER_HEADER)
-        self._parser = parser
+        self._framing = parser
         self._transact(port, parser, "set_stream_slots", *ts.slots_bytes(SLOTS))
         self._transact(port, parser, "set_stream_timing", int(round(1e6 / self.rate)), 0xFFFFFFFF, 0)
         self._transact(port, parser, "set_axis_directions", self.axis_directions)
         self._transact(port, parser, "set_accelerometer_range", self.accel_range)
         parser.stream_size = STREAM_SIZE
-        return parser, self._transact(port, parser, "start_streaming")
+        return _Stream2x(port, parser, self._transact(port, parser, "start_streaming"))
+
+    def _start_tss3(self, port: serial.SerialBase) -> _Session:
+        """A streaming firmware 3 session through Yost's API (the ``tss3`` extra)."""
+        try:
+            from gaitcast.daemon.sensor_tss3 import Tss3Session
+        except ImportError as e:
+            raise DeviceError(f"a firmware 3 sensor needs Yost's yostlabs API: pip install 'gaitcast[tss3]' ({e})") from None
+        session = Tss3Session(
+            port,
+            rate=self.rate,
+            read_timeout=self.read_timeout,
+            axis_order=tss3.axis_order(self.axis_directions),
+            accel_g=ts.ACCEL_RANGE_G[self.accel_range],
+            should_stop=self._stop.is_set,
+        )
+        self.info = SensorInfo(firmware=session.firmware, hardware=session.hardware, serial=session.serial, generation=3)
+        self._framing = session
+        return session
 
     # ------------------------------------------------------------ streaming
 
-    def _stream(self, port: serial.SerialBase, parser: ts.ResponseParser, early: list[ts.Response]) -> None:
+    def _stream(self, stream: _Session) -> None:
+        """Turn the session's packets into samples until trouble or stop."""
         last_packet = time.monotonic()
-        for r in early:
-            self._on_packet(r, time.monotonic_ns())
         while not self._stop.is_set():
-            data = port.read(max(1, port.in_waiting))
+            packets = stream.poll()
             now_ns = time.monotonic_ns()
-            got = False
-            for r in parser.feed(data):
-                if r.is_stream:
-                    got = True
-                    self._on_packet(r, now_ns)
-            if got:
+            for timestamp, values in packets:
+                self._on_packet(timestamp, values, now_ns)
+            if packets:
                 last_packet = time.monotonic()
             elif time.monotonic() - last_packet > self.stall_timeout:
                 self._own.stalls += 1
                 raise DeviceError(f"no stream packet for {self.stall_timeout:.1f} s (sensor stopped or overflowed)")
 
-    def _on_packet(self, r: ts.Response, receive_ns: int) -> None:
+    def _on_packet(self, timestamp: int, values: tuple, receive_ns: int) -> None:
+        """One stream packet: u32 sensor timestamp (us) and its ten values
+        (quaternion x, y, z, w; gyro rad/s; accelerometer g)."""
         self._own.packets += 1
-        t = self._timeline.accept(r.timestamp or 0)
+        t = self._timeline.accept(timestamp)
         if t is None:
             return
-        x, y, z, w, gx, gy, gz, ax, ay, az = struct.unpack(STREAM_FORMAT, r.data)
+        x, y, z, w, gx, gy, gz, ax, ay, az = values
         sample = ImuSample(
             sensor_time=t,
             host_time_ns=self._clock.update(t, receive_ns),

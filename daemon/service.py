@@ -262,7 +262,7 @@ class Daemon:
     def connect(self) -> None:
         """Start the sensor driver (connects and reconnects in its own thread)."""
         s = self.config.sensor
-        self.sensor = ThreeSpaceSensor(s.url, rate=s.rate_hz, stall_timeout=s.stall_timeout_s)
+        self.sensor = ThreeSpaceSensor(s.url, rate=s.rate_hz, stall_timeout=s.stall_timeout_s, firmware=s.firmware)
         self.sensor.start()
         log.info("sensor %s: connecting at %g Hz", s.url, s.rate_hz)
 

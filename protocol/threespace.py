@@ -143,6 +143,14 @@ BY_NAME = {c.name: c for c in COMMANDS.values()}
 # gyro (rad/s), corrected accelerometer (g).
 DRIVER_SLOTS = (0x06, 0x26, 0x27)
 
+# Axis directions (0x74): the low 3 bits pick the output order of the natural axes
+# (output axis i is natural axis AXIS_ORDERS[bits][i]); 0x20, 0x10, 0x08 then negate
+# output X, Y, Z.
+AXIS_ORDERS = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+AXIS_NEGATE = (0x20, 0x10, 0x08)
+ACCEL_RANGE_G = (2.0, 4.0, 8.0)
+"""Accelerometer range setting (0x79) 0, 1, 2 in g."""
+
 
 def checksum(data: bytes) -> int:
     """Additive checksum: the byte sum mod 256."""

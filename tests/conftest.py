@@ -143,6 +143,25 @@ def small_model(fixtures):
     return train([resolve_bvh("sample:walk"), str(fixtures / "bandai_run.bvh")], TrainConfig(holdout=0.0), show_progress=False)
 
 
+@pytest.fixture
+def imu_source():
+    """A factory of short synthetic IMU streams, ``imu_source(n=400, rate=200.0)``:
+    slow sinusoids around 1 g, a steady turn about +Y (the emulators' unit tests)."""
+    import numpy as np
+
+    from gaitcast.models import quat
+    from gaitcast.models.virtual_imu import GRAVITY, ImuStream
+
+    def make(n: int = 400, rate: float = 200.0) -> ImuStream:
+        t = np.arange(n) / rate
+        accel = np.stack((0.1 * np.sin(t), GRAVITY + 0 * t, 0.3 + 0 * t), axis=1)
+        gyro = np.stack((np.cos(t), 0.2 + 0 * t, -0.1 + 0 * t), axis=1)
+        q = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), 0.3 * t)
+        return ImuStream(t, accel, gyro, q, rate)
+
+    return make
+
+
 @pytest.fixture(scope="session")
 def project_root() -> Path:
     return ROOT

@@ -121,12 +121,12 @@ def test_check_config_prints_the_effective_configuration(tmp_path):
     config = tmp_path / "ped07.toml"
     config.write_text('subject = "ped07"\n[sensor]\nurl = "/dev/gaitcast/ABC"\n[runtime]\nfoot_cleanup = true\n')
     r = subprocess.run(
-        [sys.executable, "-m", "gaitcast", "run", "--config", str(config), "--rate", "400", "--check-config", "--json"],
+        [sys.executable, "-m", "gaitcast", "run", "--config", str(config), "--rate", "400", "--firmware", "3", "--check-config", "--json"],
         capture_output=True, text=True, timeout=60,
     )
     assert r.returncode == 0, r.stderr
     effective = json.loads(r.stdout)
-    assert effective["subject"] == "ped07" and effective["sensor"] == {"url": "/dev/gaitcast/ABC", "rate_hz": 400.0, "stall_timeout_s": 1.0}
+    assert effective["subject"] == "ped07" and effective["sensor"] == {"url": "/dev/gaitcast/ABC", "rate_hz": 400.0, "stall_timeout_s": 1.0, "firmware": "3"}
     assert effective["runtime"]["foot_cleanup"] is True and effective["publish"]["bind"] == ["tcp://127.0.0.1:5555"]
 
 
@@ -181,3 +181,20 @@ def test_a_port_in_use_exits_69_and_a_bad_model_78(stack, tmp_path):
     broken.write_bytes(b"not a model")
     bad = subprocess.run([sys.executable, "-m", "gaitcast", "run", "--model", str(broken)], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 78 and "model.path" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_firmware_3_sensor_is_detected_and_streams_poses(stack):
+    """The same daemon on a firmware 3 sensor (Yost's API underneath): poses at
+    30 Hz, and meta names the sensor's 64-bit serial."""
+    s = stack(emulator_args=("--firmware", "3"))
+    poses, serial = [], None
+    with Subscriber(s.endpoint) as sub:
+        end = time.monotonic() + 8
+        while time.monotonic() < end and (len(poses) < 60 or not serial):
+            out = sub.receive(timeout=1)
+            if isinstance(out, PoseFrame):
+                poses.append(out.seq)
+            elif isinstance(out, Message) and out.kind == "meta":
+                serial = out.fields["sensor_serial"] or serial
+    assert len(poses) >= 60 and poses == list(range(poses[0], poses[0] + len(poses)))
+    assert serial == "110000001234ABCD"

@@ -1,4 +1,6 @@
-"""Driver against the emulator over a real pty and a real pyserial port.
+"""Driver against the emulator over a real pty and a real pyserial port, for both
+protocol generations (``--firmware 2`` and ``--firmware 3``; the driver detects
+which one it talks to).
 
 The clean-stream tests also run against a real sensor: ``pytest -m hardware
 --serial-url=/dev/ttyACM0`` (the ``hardware`` parameter is skipped otherwise).
@@ -8,8 +10,10 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import subprocess
 import sys
+import threading
 import time
 import tty
 from dataclasses import dataclass
@@ -58,15 +62,28 @@ def run_driver(url: str, seconds: float, connect_timeout: float = 15.0, backoff=
     return Run(np.array(times), np.array(accel), frames, counters, sensor)
 
 
-@pytest.fixture(params=["emulator", pytest.param("hardware", marks=pytest.mark.hardware)])
+@pytest.fixture(params=["2", "3"], ids=["fw2", "fw3"])
+def firmware(request) -> str:
+    return request.param
+
+
+@pytest.fixture
+def sensor_emulator(emulator, firmware):
+    """``emulator(*args)`` speaking this test's firmware generation."""
+    return lambda *args: emulator("--firmware", firmware, *args)
+
+
+@pytest.fixture(params=["2", "3", pytest.param("hardware", marks=pytest.mark.hardware)], ids=["fw2", "fw3", "hardware"])
 def clean_url(request, emulator):
+    """(url, generation): the emulator in each generation, or the real sensor."""
     if request.param == "hardware":
-        return request.getfixturevalue("serial_url")
-    return emulator("--rate", str(RATE)).url
+        return request.getfixturevalue("serial_url"), None
+    return emulator("--firmware", request.param, "--rate", str(RATE)).url, int(request.param)
 
 
 def test_clean_stream_for_10_s(clean_url):
-    run = run_driver(clean_url, 10.0)
+    url, generation = clean_url
+    run = run_driver(url, 10.0)
     assert len(run.times) >= 0.999 * run.expected, run.counters
     assert np.all(np.diff(run.times) > 0), "sensor times must increase"
     span = run.times[-1] - run.times[0]
@@ -75,13 +92,16 @@ def test_clean_stream_for_10_s(clean_url):
     # A sensor on a leg in (emulated) motion still averages about 1 g.
     assert 0.7 * GRAVITY < np.linalg.norm(run.accel, axis=1).mean() < 1.5 * GRAVITY
     info = run.sensor.info
-    assert info is not None and info.hardware.startswith("TSS-") and len(info.serial) == 8
+    assert info is not None and len(info.serial) == (8 if info.generation == 2 else 16)
+    assert info.hardware.startswith("TSS-") or info.generation == 3  # 2.x hardware strings are TSS-<kind>
+    if generation is not None:
+        assert info.generation == generation, "detection picked the emulator's generation"
 
 
-def test_realistic_timestamps_filter_ticks_and_drift(emulator):
+def test_realistic_timestamps_filter_ticks_and_drift(sensor_emulator):
     # Stamped at the latest 250 Hz filter tick (4 or 8 ms steps at 5 ms streaming),
     # and a clock 80 ppm fast: no false gaps, nothing called corrupt.
-    emu = emulator("--rate", str(RATE), "--filter-rate", "250", "--drift-ppm", "80")
+    emu = sensor_emulator("--rate", str(RATE), "--filter-rate", "250", "--drift-ppm", "80")
     run = run_driver(emu.url, 6.0)
     c = run.counters
     assert len(run.times) >= 0.999 * run.expected, c
@@ -89,16 +109,19 @@ def test_realistic_timestamps_filter_ticks_and_drift(emulator):
     assert np.all(np.diff(run.times) > 0)
 
 
-def test_faults_corruption_drops_garbage_already_streaming_and_wrap(emulator):
-    emu = emulator(
+def test_faults_corruption_drops_garbage_already_streaming_and_wrap(sensor_emulator):
+    emu = sensor_emulator(
         "--rate", str(RATE), "--corrupt-rate", "0.005", "--drop-rate", "0.001",
-        "--garbage-at-connect", "--already-streaming", "--timestamp-near-wrap", "--seed", "11",
+        "--garbage-at-connect", "--already-streaming", "--timestamp-near-wrap", "7", "--seed", "11",
     )
     run = run_driver(emu.url, 10.0)
     stats = emu.stop()
     c = run.counters
     assert np.all(np.diff(run.times) > 0), "sensor times must stay monotonic"
-    assert c["timestamp_wraps"] == 1, "the u32 clock wrapped 3 s in and was unwrapped"
+    # The u32 clock wraps 7 s after power-up, well after either generation is
+    # streaming on this line (2.x: 0.1 s, firmware 3: 0.5 to 2 s).
+    assert run.times[0] < 2**32 / 1e6 < run.times[-1], "streamed across the wrap"
+    assert c["timestamp_wraps"] == 1, "the u32 clock wrapped and was unwrapped"
     assert stats["bytes_corrupted"] > 100 and stats["bytes_dropped"] > 10
     assert stats["garbage_bytes"] > 0 and stats["packets_before_first_command"] > 0, "the faults happened"
     # Nearly every fault is caught: the rest share a packet with another, or hit a
@@ -108,11 +131,12 @@ def test_faults_corruption_drops_garbage_already_streaming_and_wrap(emulator):
     assert abs(len(run.times) + c["gaps"] - run.expected) <= max(2, 0.0025 * run.expected), c
     # Resynchronised within two packets: losses per corruption event.
     assert c["gaps"] <= 2 * c["corrupt"], c
+    assert c["resyncs"] <= c["corrupt_bytes"] <= 100 * (stats["bytes_corrupted"] + stats["bytes_dropped"]), "bytes skipped to resynchronise"
     assert c["reconnects"] == 0
 
 
-def test_port_vanishes_for_3_s_and_comes_back(emulator):
-    emu = emulator("--rate", str(RATE), "--vanish-after", "4", "--vanish-for", "3")
+def test_port_vanishes_for_3_s_and_comes_back(sensor_emulator):
+    emu = sensor_emulator("--rate", str(RATE), "--vanish-after", "4", "--vanish-for", "3")
     run = run_driver(emu.url, 10.0, backoff=(0.1, 0.5))
     stats = emu.stop()
     c = run.counters
@@ -125,40 +149,92 @@ def test_port_vanishes_for_3_s_and_comes_back(emulator):
     assert run.times[-1] - run.times[np.argmax(np.diff(run.times)) + 1] > 1.0, "streams again after the return"
 
 
-def test_silent_stop_overflow_restarts_streaming(emulator):
-    emu = emulator("--rate", str(RATE), "--overflow-after", "2")
+def test_silent_stop_overflow_restarts_streaming(sensor_emulator):
+    emu = sensor_emulator("--rate", str(RATE), "--overflow-after", "2")
     run = run_driver(emu.url, 6.0)
     c = run.counters
     assert c["stalls"] == 1 and c["reconnects"] == 1, c
     assert run.times[-1] - run.times[0] > 4.0
 
 
-def test_tcp_socket_url(emulator):
-    emu = emulator("--rate", str(RATE), "--tcp", "0")
+def test_tcp_socket_url(sensor_emulator):
+    emu = sensor_emulator("--rate", str(RATE), "--tcp", "0")
     assert emu.url.startswith("socket://127.0.0.1:")
     run = run_driver(emu.url, 3.0)
     assert len(run.times) >= 0.999 * run.expected
 
 
-def test_a_silent_device_is_reported_not_frozen(tmp_path):
+def _wait_for_error(sensor: ThreeSpaceSensor, seconds: float = 10.0) -> str:
+    deadline = time.monotonic() + seconds
+    while sensor.last_error is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return sensor.last_error or ""
+
+
+@pytest.mark.parametrize("device", ["silent", "echo"])
+def test_a_device_that_answers_neither_generation_is_reported_not_frozen(device):
+    """A silent port, and a loopback that sends every probe back: a clear error
+    naming both probes and what came back, the reader retrying, stop() prompt."""
     master, slave = os.openpty()
     tty.setraw(slave)
+    tty.setraw(master)
+    done = threading.Event()
+
+    def loopback():
+        while not done.is_set():
+            if select.select([master], [], [], 0.05)[0]:
+                try:
+                    os.write(master, os.read(master, 4096))
+                except OSError:
+                    return
+
+    echo = threading.Thread(target=loopback, daemon=True)
+    if device == "echo":
+        echo.start()
     try:
         sensor = ThreeSpaceSensor(os.ttyname(slave), rate=RATE, backoff=(0.1, 0.2))
         sensor.start()
-        deadline = time.monotonic() + 10
-        while sensor.last_error is None and time.monotonic() < deadline:
-            time.sleep(0.05)
+        error = _wait_for_error(sensor)
         assert sensor.state in (SensorState.CONNECTING, SensorState.RECONNECTING)
-        assert "no answer to get_firmware_version" in (sensor.last_error or "")
+        assert "no 3-Space protocol answered" in error and "firmware 2.x (F7 DF DF" in error and "firmware 3 (UUU?UUU" in error, error
+        if device == "echo":
+            assert "got b'\\xf7\\xdf\\xdf" in error and "got b'UUU?UUU" in error, error
         assert sensor.stop(), "stop() returns once the reader has ended"
     finally:
+        done.set()
+        if echo.is_alive():
+            echo.join(1.0)
         os.close(master)
         os.close(slave)
 
 
-def test_imu_command_json_summary(emulator):
-    emu = emulator("--rate", str(RATE))
+def test_firmware_3_without_the_official_api_says_what_to_install(emulator, monkeypatch):
+    emu = emulator("--firmware", "3", "--rate", str(RATE))
+    monkeypatch.setitem(sys.modules, "gaitcast.daemon.sensor_tss3", None)  # as if yostlabs were absent
+    sensor = ThreeSpaceSensor(emu.url, rate=RATE, backoff=(0.1, 0.2))
+    sensor.start()
+    try:
+        error = _wait_for_error(sensor)
+        assert "pip install 'gaitcast[tss3]'" in error, error
+        assert sensor.state != SensorState.STREAMING
+    finally:
+        assert sensor.stop()
+
+
+def test_stop_is_prompt_while_firmware_3_set_up_struggles(emulator):
+    """On a line too noisy to connect (5 % of bytes corrupted) Yost's API waits out
+    garbled replies; stop() still ends the reader at once."""
+    emu = emulator("--firmware", "3", "--rate", str(RATE), "--corrupt-rate", "0.05")
+    sensor = ThreeSpaceSensor(emu.url, rate=RATE, backoff=(0.1, 0.2))
+    sensor.start()
+    time.sleep(2.0)
+    assert sensor.state != SensorState.STREAMING
+    t0 = time.monotonic()
+    assert sensor.stop(timeout=3.0) and time.monotonic() - t0 < 0.5
+
+
+def test_imu_command_json_summary(sensor_emulator, firmware):
+    emu = sensor_emulator("--rate", str(RATE))
     result = subprocess.run(
         [sys.executable, "-m", "gaitcast", "imu", "--serial-url", emu.url, "--duration", "3", "--json"],
         capture_output=True, text=True, timeout=60,
@@ -169,4 +245,5 @@ def test_imu_command_json_summary(emulator):
         assert key in summary
     assert summary["samples"] >= 0.999 * summary["expected_samples"] > 0
     assert summary["timestamps_monotonic"] and summary["frames"] > 60
-    assert summary["sensor"]["serial"] == "1234ABCD"
+    assert summary["sensor"]["serial"] == ("1234ABCD" if firmware == "2" else "110000001234ABCD")
+    assert summary["sensor"]["generation"] == int(firmware)

@@ -20,9 +20,9 @@ def test_defaults_without_a_file():
 
 
 def test_file_and_overrides(tmp_path):
-    path = write(tmp_path, 'subject = "ped07"\n[sensor]\nurl = "/dev/ttyACM3"\nrate_hz = 400\n[runtime]\nwindow = 20\nvariant = "window"\n')
+    path = write(tmp_path, 'subject = "ped07"\n[sensor]\nurl = "/dev/ttyACM3"\nrate_hz = 400\nfirmware = "3"\n[runtime]\nwindow = 20\nvariant = "window"\n')
     c = load_config(path, {"sensor.url": "socket://127.0.0.1:7000", "publish.bind": ["tcp://0.0.0.0:6000"]})
-    assert c.subject == "ped07" and c.sensor.url == "socket://127.0.0.1:7000" and c.sensor.rate_hz == 400.0
+    assert c.subject == "ped07" and c.sensor.url == "socket://127.0.0.1:7000" and c.sensor.rate_hz == 400.0 and c.sensor.firmware == "3"
     assert c.runtime.window == 20 and c.runtime.variant == "window" and c.publish.bind == ["tcp://0.0.0.0:6000"]
 
 
@@ -33,6 +33,8 @@ def test_file_and_overrides(tmp_path):
         ('[sensor]\nrate = 200\n', "sensor.rate: unknown key"),
         ('[sensor]\nrate_hz = "fast"\n', "sensor.rate_hz: expected a number"),
         ('[sensor]\nrate_hz = 5000\n', "a 3-Space streams at 1 to 1000 Hz"),
+        ('[sensor]\nfirmware = 3\n', "sensor.firmware: expected a string"),
+        ('[sensor]\nfirmware = "4"\n', "sensor.firmware '4': one of auto, 2, 3"),
         ('[publish]\nbind = ["tcp://127.0.0.1:1", 5]\n', r"publish.bind\[1\]: expected a string"),
         ('[publish]\nbind = ["localhost:5555"]\n', "expected a ZeroMQ endpoint"),
         ('[publish]\nimu = 1\n', "publish.imu: expected true or false"),

@@ -6,22 +6,13 @@ import numpy as np
 import pytest
 
 from gaitcast.daemon.emulator import FIRMWARE_VERSION, HARDWARE_VERSION, EmulatedSensor, Settings
-from gaitcast.models import quat
-from gaitcast.models.virtual_imu import GRAVITY, ImuStream
+from gaitcast.models.virtual_imu import GRAVITY
 from gaitcast.protocol import threespace as ts
 
 
-def source(n: int = 400, rate: float = 200.0) -> ImuStream:
-    t = np.arange(n) / rate
-    accel = np.stack((0.1 * np.sin(t), GRAVITY + 0 * t, 0.3 + 0 * t), axis=1)
-    gyro = np.stack((np.cos(t), 0.2 + 0 * t, -0.1 + 0 * t), axis=1)
-    q = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), 0.3 * t)
-    return ImuStream(t, accel, gyro, q, rate)
-
-
 @pytest.fixture
-def sensor() -> EmulatedSensor:
-    return EmulatedSensor(source(), serial_number=0xCAFE0001, boot_time=100.0)
+def sensor(imu_source) -> EmulatedSensor:
+    return EmulatedSensor(imu_source(), serial_number=0xCAFE0001, boot_time=100.0)
 
 
 def bare(sensor, name, *params, now=100.0):
@@ -121,11 +112,11 @@ def test_committed_settings_survive_a_reset_volatile_ones_do_not(sensor):
     assert sensor.timestamp(200.5) == 500000 and not sensor.streaming
 
 
-def test_clock_drift_filter_quantisation_and_range_clipping():
-    s = EmulatedSensor(source(), boot_time=0.0, filter_rate=250.0, drift_ppm=100.0)
+def test_clock_drift_filter_quantisation_and_range_clipping(imu_source):
+    s = EmulatedSensor(imu_source(), boot_time=0.0, filter_rate=250.0, drift_ppm=100.0)
     assert s.timestamp(100.0) == 100_008_000  # 100 ppm fast: 100.010 s, on its 4 ms tick
     assert s.timestamp(0.0051) == 4000
-    loud = source()
+    loud = imu_source()
     loud.accel[:] = 5 * GRAVITY
     s = EmulatedSensor(loud, boot_time=0.0)
     bare(s, "set_axis_directions", 0x20, now=0.0)
@@ -143,9 +134,9 @@ def test_timestamp_set_and_wrap(sensor):
     assert sensor.timestamp(100.002) == 1000
 
 
-def test_already_streaming_at_power_up():
+def test_already_streaming_at_power_up(imu_source):
     committed = Settings(slots=ts.slots_bytes(ts.DRIVER_SLOTS), timing=(5000, 0xFFFFFFFF, 0), stream_at_boot=True)
-    s = EmulatedSensor(source(), boot_time=0.0, committed=committed)
+    s = EmulatedSensor(imu_source(), boot_time=0.0, committed=committed)
     assert s.streaming and len(s.stream(0.1)) == 21 * 40
 
 
