@@ -104,6 +104,8 @@ class EmulatedSensor:
     """
 
     STREAM_ECHO = ts.STREAM_ECHO
+    BYTE_ORDER = ">"
+    slots_format = staticmethod(ts.slots_result_format)
 
     source: ImuStream
     serial_number: int = 0x1234ABCD
@@ -324,7 +326,7 @@ class EmulatedSensor:
         values: tuple = ()
         for s in slots:
             values += self._values(s, now)
-        return struct.pack(">" + ts.slots_result_format(slots), *values) if slots else b""
+        return struct.pack(self.BYTE_ORDER + self.slots_format(slots), *values) if slots else b""
 
     # ------------------------------------------------------------ requests
 

@@ -89,6 +89,8 @@ class EmulatedSensor3(EmulatedSensor):
     32 bits of the 64-bit serial; the family byte says USB."""
 
     STREAM_ECHO = tss3.STREAM_ECHO
+    BYTE_ORDER = "<"
+    slots_format = staticmethod(tss3.slots_result_format)
 
     committed: Settings3 = field(default_factory=Settings3)
 
@@ -256,13 +258,6 @@ class EmulatedSensor3(EmulatedSensor):
             serial=self.short_serial,
             length=len(data),
         )
-
-    def _stream_data(self, now: float) -> bytes:
-        slots = tuple(s for s in self.settings.slots if s != tss3.EMPTY_SLOT)
-        values: tuple = ()
-        for s in slots:
-            values += self._values(s, now)
-        return struct.pack("<" + tss3.slots_result_format(slots), *values) if slots else b""
 
     def _command(self, command_id: int, params: tuple, now: float) -> tuple[bool, bytes]:
         cmd = tss3.COMMANDS[command_id]
