@@ -1,5 +1,7 @@
 """``gaitcast broker``: clients connect to one address for every daemon."""
 
+import subprocess
+import sys
 import time
 
 import pytest
@@ -42,10 +44,58 @@ def test_two_daemons_behind_one_broker(stack, tmp_path):
         assert broker.stop() == 0
 
 
-def test_daemon_list_errors(tmp_path):
+def test_daemon_list_with_keys_and_its_errors(tmp_path):
+    good = tmp_path / "rig.txt"
+    good.write_text("tcp://10.0.0.2:5555\ntcp://10.0.0.3:5555  /etc/gaitcast/keys/pc3.key  # CURVE\n")
+    assert read_daemon_list(str(good)) == [("tcp://10.0.0.2:5555", None), ("tcp://10.0.0.3:5555", "/etc/gaitcast/keys/pc3.key")]
     bad = tmp_path / "list.txt"
     bad.write_text("tcp://10.0.0.2:5555\n10.0.0.3:5555\n")
     with pytest.raises(ConfigError, match="list.txt:2: '10.0.0.3:5555' is not an endpoint"):
         read_daemon_list(str(bad))
+    bad.write_text("tcp://10.0.0.2:5555 a.key b.key\n")
+    with pytest.raises(ConfigError, match="list.txt:1: .* is not an endpoint"):
+        read_daemon_list(str(bad))
     with pytest.raises(ConfigError, match="cannot read"):
         read_daemon_list(str(tmp_path / "absent.txt"))
+
+
+def test_curve_through_the_broker_admits_authorised_clients_only(emulator, tmp_path):
+    """A CURVE daemon that admits only the broker's key; a CURVE broker that admits
+    only the client's: the client gets poses, a stranger and a plain client nothing,
+    and the broker refuses half a CURVE configuration."""
+    keys, to_daemon, to_broker = tmp_path / "keys", tmp_path / "daemon-admits", tmp_path / "broker-admits"
+    r = subprocess.run([sys.executable, "-m", "gaitcast", "keys", str(keys), "daemon", "broker", "client", "stranger"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    for folder, name in ((to_daemon, "broker"), (to_broker, "client")):
+        folder.mkdir()
+        (folder / f"{name}.key").write_bytes((keys / f"{name}.key").read_bytes())
+    config = tmp_path / "ped07.toml"
+    config.write_text(f'subject = "ped07"\n[curve]\nserver_secret_key = "{keys / "daemon.key_secret"}"\nauthorized_clients = "{to_daemon}"\n')
+    emu = emulator()
+    daemon = Child("run", ["--config", str(config), "--serial-url", emu.url, "--bind", "tcp://127.0.0.1:*", "--control", ""])
+    broker = None
+    try:
+        broker = Child("broker", [
+            "--daemon", daemon.address, "--daemon-key", str(keys / "daemon.key"), "--client-key", str(keys / "broker.key_secret"),
+            "--server-key", str(keys / "broker.key_secret"), "--authorized-clients", str(to_broker), "--bind", "tcp://127.0.0.1:*",
+        ])
+        endpoint, server = broker.address, str(keys / "broker.key")
+        with Subscriber(endpoint, server_key=server, client_key=str(keys / "client.key_secret")) as good, \
+                Subscriber(endpoint, server_key=server, client_key=str(keys / "stranger.key_secret")) as stranger, \
+                Subscriber(endpoint) as plain:
+            frames = list(good.frames(timeout=15, count=30))
+            assert len(frames) == 30 and frames[0].subject == "ped07"
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:
+                for sub in (stranger, plain):
+                    assert sub.receive(timeout=0.05) is None
+            assert stranger.counters.messages == plain.counters.messages == 0
+    finally:
+        if broker is not None:
+            assert broker.stop() == 0
+        daemon.stop()
+    half = subprocess.run(
+        [sys.executable, "-m", "gaitcast", "broker", "--daemon", "tcp://127.0.0.1:1", "--daemon-key", str(keys / "daemon.key"), "--duration", "1"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert half.returncode == 78 and "--client-key" in half.stderr, half.stderr
