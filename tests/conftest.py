@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -141,6 +142,30 @@ def small_model(fixtures):
     from gaitcast.models.training import TrainConfig, train
 
     return train([resolve_bvh("sample:walk"), str(fixtures / "bandai_run.bvh")], TrainConfig(holdout=0.0), show_progress=False)
+
+
+@pytest.fixture
+def curve_admits_only():
+    """``curve_admits_only(endpoint, server_key, keys)`` asserts what CURVE must do."""
+    return _assert_curve_admits_only
+
+
+def _assert_curve_admits_only(endpoint: str, server_key: str, keys: Path, subject: str = "ped07") -> None:
+    """A subscriber with ``keys/client.key_secret`` gets poses of ``subject`` from
+    the CURVE server at ``endpoint``; one with ``keys/stranger.key_secret`` and a
+    plain one get nothing in 2 s."""
+    from gaitcast.clients.subscriber import Subscriber
+
+    with Subscriber(endpoint, server_key=server_key, client_key=str(keys / "client.key_secret")) as good, \
+            Subscriber(endpoint, server_key=server_key, client_key=str(keys / "stranger.key_secret")) as stranger, \
+            Subscriber(endpoint) as plain:
+        frames = list(good.frames(timeout=15, count=30))
+        assert len(frames) == 30 and frames[0].subject == subject
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            for sub in (stranger, plain):
+                assert sub.receive(timeout=0.05) is None, "an unauthorised client got a message"
+        assert stranger.counters.messages == plain.counters.messages == 0
 
 
 @pytest.fixture

@@ -59,7 +59,7 @@ def test_daemon_list_with_keys_and_its_errors(tmp_path):
         read_daemon_list(str(tmp_path / "absent.txt"))
 
 
-def test_curve_through_the_broker_admits_authorised_clients_only(emulator, tmp_path):
+def test_curve_through_the_broker_admits_authorised_clients_only(emulator, tmp_path, curve_admits_only):
     """A CURVE daemon that admits only the broker's key; a CURVE broker that admits
     only the client's: the client gets poses, a stranger and a plain client nothing,
     and the broker refuses half a CURVE configuration."""
@@ -79,17 +79,7 @@ def test_curve_through_the_broker_admits_authorised_clients_only(emulator, tmp_p
             "--daemon", daemon.address, "--daemon-key", str(keys / "daemon.key"), "--client-key", str(keys / "broker.key_secret"),
             "--server-key", str(keys / "broker.key_secret"), "--authorized-clients", str(to_broker), "--bind", "tcp://127.0.0.1:*",
         ])
-        endpoint, server = broker.address, str(keys / "broker.key")
-        with Subscriber(endpoint, server_key=server, client_key=str(keys / "client.key_secret")) as good, \
-                Subscriber(endpoint, server_key=server, client_key=str(keys / "stranger.key_secret")) as stranger, \
-                Subscriber(endpoint) as plain:
-            frames = list(good.frames(timeout=15, count=30))
-            assert len(frames) == 30 and frames[0].subject == "ped07"
-            deadline = time.monotonic() + 2.0
-            while time.monotonic() < deadline:
-                for sub in (stranger, plain):
-                    assert sub.receive(timeout=0.05) is None
-            assert stranger.counters.messages == plain.counters.messages == 0
+        curve_admits_only(broker.address, str(keys / "broker.key"), keys)
     finally:
         if broker is not None:
             assert broker.stop() == 0

@@ -6,14 +6,13 @@ import json
 import math
 import subprocess
 import sys
-import time
 
 import zmq
 
 from gaitcast.clients.cmd_control import request
-from gaitcast.clients.subscriber import PoseFrame, Subscriber
+from gaitcast.clients.subscriber import Subscriber
 from gaitcast.errors import UnavailableError
-from gaitcast.protocol.wire import FLAG_RESET, Message
+from gaitcast.protocol.wire import FLAG_RESET
 
 
 def next_pose(sub, timeout=10.0):
@@ -61,7 +60,7 @@ def test_reset_heading_reload_and_bad_requests(stack, tmp_path):
     assert s.daemon.process.poll() is None
 
 
-def test_curve_admits_authorised_clients_only(emulator, tmp_path):
+def test_curve_admits_authorised_clients_only(emulator, tmp_path, curve_admits_only):
     keys = tmp_path / "keys"
     allowed = tmp_path / "allowed"
     r = subprocess.run([sys.executable, "-m", "gaitcast", "keys", str(keys), "daemon", "client", "stranger"], capture_output=True, text=True, timeout=60)
@@ -77,19 +76,7 @@ def test_curve_admits_authorised_clients_only(emulator, tmp_path):
     try:
         endpoint, control = daemon.address, daemon.next_address("control")
         server = str(keys / "daemon.key")
-        with Subscriber(endpoint, server_key=server, client_key=str(keys / "client.key_secret")) as good, \
-                Subscriber(endpoint, server_key=server, client_key=str(keys / "stranger.key_secret")) as stranger, \
-                Subscriber(endpoint) as plain:
-            frames = list(good.frames(timeout=10, count=30))
-            assert len(frames) == 30 and frames[0].subject == "ped07"
-            deadline = time.monotonic() + 2.0
-            got = []
-            while time.monotonic() < deadline:
-                for sub in (stranger, plain):
-                    out = sub.receive(timeout=0.05)
-                    if isinstance(out, (PoseFrame, Message)):
-                        got.append(out)
-            assert got == [] and stranger.counters.messages == plain.counters.messages == 0
+        curve_admits_only(endpoint, server, keys)
         assert request(control, {"command": "status"}, server_key=server, client_key=str(keys / "client.key_secret"))["ok"]
         try:
             request(control, {"command": "status"}, timeout=1.5)
