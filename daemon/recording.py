@@ -56,7 +56,7 @@ import threading
 import time
 import zlib
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -155,9 +155,25 @@ def pack_re_anchor(position: Any, heading: float) -> bytes:
 
 
 def pack_info(info: SensorInfo) -> bytes:
-    """One ``RI`` record: the sensor that streams from here on."""
-    body = b"\0".join(v.encode("utf-8", "replace").replace(b"\0", b"") for v in (info.firmware, info.hardware, info.serial))
+    """One ``RI`` record: the sensor that streams from here on (firmware, hardware,
+    serial, protocol generation: NUL-separated text)."""
+    parts = (info.firmware, info.hardware, info.serial, str(info.generation))
+    body = b"\0".join(v.encode("utf-8", "replace").replace(b"\0", b"") for v in parts)
     return _record(TAG_INFO, body[:BODY_SIZE])
+
+
+def info_to_dict(info: SensorInfo | None) -> dict[str, Any] | None:
+    """The header's ``sensor.info``."""
+    return None if info is None else asdict(info)
+
+
+def info_from_dict(info: dict[str, Any] | None) -> SensorInfo | None:
+    """A header's ``sensor.info`` (recordings before firmware 3 support have no
+    generation: 2)."""
+    if not info:
+        return None
+    generation = info.get("generation", 2)
+    return SensorInfo(info.get("firmware", ""), info.get("hardware", ""), info.get("serial", ""), generation if generation in (2, 3) else 2)
 
 
 def pack_end(mono_ns: int, wall_ns: int, samples: int) -> bytes:
@@ -207,7 +223,7 @@ def make_header(
         "sensor": {
             "url": sensor_url,
             "rate_hz": float(rate_hz),
-            "info": None if sensor_info is None else {"firmware": sensor_info.firmware, "hardware": sensor_info.hardware, "serial": sensor_info.serial},
+            "info": info_to_dict(sensor_info),
         },
         "model": model or {},
         "runtime": runtime or {},
@@ -291,10 +307,7 @@ class RecordingWriter:
         self.synced_samples = 0
         self.error = ""
         self.closed = False
-        self._info: SensorInfo | None = None
-        info = header.get("sensor", {}).get("info")
-        if info:
-            self._info = SensorInfo(info.get("firmware", ""), info.get("hardware", ""), info.get("serial", ""))
+        self._info = info_from_dict(header.get("sensor", {}).get("info"))
         try:
             head = encode_header(header)
         except (TypeError, ValueError) as e:
@@ -574,8 +587,7 @@ class RecordingReader:
                 raise DataError(f"{self.path}: header without {key!r}")
         self.data_offset = _HEAD.size + length + _CRC.size
         self.stats = ReadStats()
-        info = (self.header.get("sensor") or {}).get("info")
-        self.sensor_info = SensorInfo(info.get("firmware", ""), info.get("hardware", ""), info.get("serial", "")) if info else None
+        self.sensor_info = info_from_dict((self.header.get("sensor") or {}).get("info"))
 
     def events(self, chunk_records: int = 4096) -> Iterator[ImuSample | Flush | ReAnchor]:
         """Samples, flushes and heading resets in file order; damaged records and a torn tail are
@@ -607,8 +619,8 @@ class RecordingReader:
                         yield ReAnchor((x, y, z), h)
                     elif tag == TAG_INFO:
                         st.infos += 1
-                        parts = block[b : b + BODY_SIZE].rstrip(b"\0").split(b"\0") + [b"", b""]
-                        self.sensor_info = SensorInfo(*(p.decode("utf-8", "replace") for p in parts[:3]))
+                        parts = [p.decode("utf-8", "replace") for p in block[b : b + BODY_SIZE].rstrip(b"\0").split(b"\0")] + ["", "", "", ""]
+                        self.sensor_info = SensorInfo(*parts[:3], generation=3 if parts[3] == "3" else 2)
                     elif tag == TAG_END:
                         mono, wall, n = _END.unpack_from(block, b)
                         st.complete = True

@@ -38,8 +38,8 @@ def same(a: ImuSample, b: ImuSample) -> bool:
     return pack(a) == pack(b)
 
 
-def header() -> dict:
-    return make_header("ped01", "0123456789ab", sensor_url="/dev/ttyACM0", rate_hz=200.0, runtime={"variant": "online"}, model={"path": "default"})
+def header(**kw) -> dict:
+    return make_header("ped01", "0123456789ab", sensor_url="/dev/ttyACM0", rate_hz=200.0, runtime={"variant": "online"}, model={"path": "default"}, **kw)
 
 
 def write_file(path, samples, close: bool = True, **kw) -> RecordingWriter:
@@ -48,6 +48,25 @@ def write_file(path, samples, close: bool = True, **kw) -> RecordingWriter:
     if close:
         w.close()
     return w
+
+
+def test_the_sensor_of_the_header_is_not_recorded_again_and_keeps_its_generation(tmp_path):
+    """A firmware 3 sensor known when the recording starts: no RI record for the
+    same sensor, and both the header's and an RI record's identity keep generation 3."""
+    info = SensorInfo("3.0.8", "TSS-3 USB v1.0", "110000001234ABCD", generation=3)
+    path = tmp_path / "x.gcr"
+    with RecordingWriter(str(path), header(sensor_info=info), background_sync=False) as w:
+        assert w.write(make_samples(10), sensor_info=info)
+    r = RecordingReader(str(path))
+    assert r.sensor_info == info
+    list(r)
+    assert r.stats.infos == 0
+    other = tmp_path / "y.gcr"
+    with RecordingWriter(str(other), header(), background_sync=False) as w:
+        assert w.write(make_samples(10), sensor_info=info)
+    r = RecordingReader(str(other))
+    list(r)
+    assert r.stats.infos == 1 and r.sensor_info == info
 
 
 def test_round_trip_keeps_every_value_bit_for_bit_and_the_event_order(tmp_path):
