@@ -68,15 +68,6 @@ def _is_firmware_date(reply: bytes) -> bool:
         return False
 
 
-def _read_for(port: serial.SerialBase, timeout: float, enough) -> bytes:
-    """Bytes read until ``enough(bytes)`` or ``timeout`` seconds."""
-    data = bytearray()
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not enough(data):
-        data += port.read(max(1, port.in_waiting))
-    return bytes(data)
-
-
 class _Session(Protocol):
     """A streaming session (:class:`_Stream2x`, or the firmware 3 ``Tss3Session``):
     its packets, and its count of framing trouble."""
@@ -225,7 +216,7 @@ class ThreeSpaceSensor:
             raise ValueError(f"firmware {firmware!r}: one of {', '.join(FIRMWARE_CHOICES)}")
         if not 0 <= accel_range < len(ts.ACCEL_RANGE_G):
             raise ValueError(f"accel_range {accel_range}: 0, 1 or 2 ({', '.join(f'{g:g}' for g in ts.ACCEL_RANGE_G)} g)")
-        tss3.axis_order(axis_directions)  # a byte firmware 3 can be given too (raises otherwise)
+        self._axis_order = tss3.axis_order(axis_directions)  # firmware 3's form of the same setting (raises if invalid)
         self.firmware = firmware
         self.url = url
         self.rate = rate
@@ -403,17 +394,11 @@ class ThreeSpaceSensor:
         """
         answers: dict[str, bytes] = {"2.x": b"", "3": b""}
         for _ in range(tries):
-            self._check_stop()
-            port.reset_input_buffer()
-            port.write(ts.build_command("get_firmware_version", header=False))
-            reply = _read_for(port, timeout, lambda b: len(b) >= 12)
+            reply = self._exchange(port, ts.build_command("get_firmware_version", header=False), timeout, size=12)
             answers["2.x"] = reply or answers["2.x"]
             if len(reply) == 12 and _is_firmware_date(reply):
                 return 2
-            self._check_stop()
-            port.reset_input_buffer()
-            port.write(tss3.PROBE)
-            reply = _read_for(port, timeout, lambda b: b"\r\n" in b or b.startswith(b"OK"))
+            reply = self._exchange(port, tss3.PROBE, timeout, done=lambda b: b"\r\n" in b or b.startswith(b"OK"))
             answers["3"] = reply or answers["3"]
             if tss3.KEY_ERROR.encode() in reply:
                 return 3
@@ -425,17 +410,23 @@ class ThreeSpaceSensor:
             f"{tries} times each; check the device path, that nothing else holds the port, and the sensor's power"
         )
 
+    def _exchange(self, port: serial.SerialBase, request: bytes, timeout: float, *, size: int | None = None, done=None) -> bytes:
+        """Send ``request`` to a quiet port and read the reply: ``size`` bytes, or
+        until ``done(bytes)``, or what came within ``timeout`` seconds."""
+        port.reset_input_buffer()
+        port.write(request)
+        data = bytearray()
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not (len(data) >= size if size is not None else done(data)):
+            self._check_stop()
+            data += port.read(size - len(data) if size is not None else max(1, port.in_waiting))
+        return bytes(data)
+
     def _bare(self, port: serial.SerialBase, name: str, timeout: float = 0.5) -> bytes:
         """Send an F7 command and read its fixed-size reply, within ``timeout``."""
         cmd = ts.command(name)
         size = cmd.result_size or 0
-        port.reset_input_buffer()
-        port.write(ts.build_command(cmd.id, header=False))
-        data = bytearray()
-        end = time.monotonic() + timeout
-        while len(data) < size and time.monotonic() < end:
-            self._check_stop()
-            data += port.read(size - len(data))
+        data = self._exchange(port, ts.build_command(cmd.id, header=False), timeout, size=size)
         if len(data) < size:
             raise DeviceError(f"no answer to {name} ({len(data)} of {size} bytes in {timeout} s): is this a 3-Space 2.x sensor?")
         return bytes(data)
@@ -518,7 +509,7 @@ class ThreeSpaceSensor:
             port,
             rate=self.rate,
             read_timeout=self.read_timeout,
-            axis_order=tss3.axis_order(self.axis_directions),
+            axis_order=self._axis_order,
             accel_g=ts.ACCEL_RANGE_G[self.accel_range],
             should_stop=self._stop.is_set,
         )
