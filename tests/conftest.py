@@ -65,18 +65,28 @@ class Emulator(Child):
 
 
 @pytest.fixture
-def emulator():
+def started():
+    """``started(Kind)``: a function making ``Kind(*args, **kwargs)`` objects (child
+    processes); every one made in the test is stopped after it, newest first."""
+    made: list = []
+
+    def starter(kind):
+        def start(*args, **kwargs):
+            child = kind(*args, **kwargs)
+            made.append(child)
+            return child
+
+        return start
+
+    yield starter
+    for child in reversed(made):
+        child.stop()
+
+
+@pytest.fixture
+def emulator(started):
     """Start emulators with ``emulator(*args)``; all are stopped after the test."""
-    started: list[Emulator] = []
-
-    def start(*args: str) -> Emulator:
-        e = Emulator(*args)
-        started.append(e)
-        return e
-
-    yield start
-    for e in started:
-        e.stop()
+    return started(Emulator)
 
 
 class Stack:
@@ -103,18 +113,9 @@ class Stack:
 
 
 @pytest.fixture
-def stack():
+def stack(started):
     """Start ``stack(emulator_args=(...), daemon_args=(...))``; stopped after the test."""
-    started: list[Stack] = []
-
-    def start(emulator_args: tuple = (), daemon_args: tuple = ()) -> Stack:
-        s = Stack(emulator_args, daemon_args)
-        started.append(s)
-        return s
-
-    yield start
-    for s in started:
-        s.stop()
+    return started(Stack)
 
 
 def _data_dir() -> Path:

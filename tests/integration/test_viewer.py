@@ -57,18 +57,9 @@ class Viewer(Child):
 
 
 @pytest.fixture
-def viewer():
+def viewer(started):
     """Start viewers with ``viewer(*args)``; all are stopped after the test."""
-    started: list[Viewer] = []
-
-    def start(*args: str) -> Viewer:
-        v = Viewer(*args)
-        started.append(v)
-        return v
-
-    yield start
-    for v in started:
-        v.stop()
+    return started(Viewer)
 
 
 def fetch(url: str, headers: dict | None = None) -> tuple[int, str, bytes]:
