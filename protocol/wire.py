@@ -320,8 +320,9 @@ def decode(frames: list[bytes]) -> Message:
     wrong = [k for k, v in payload.items() if k in spec and not _type_ok(k, spec[k], v)]
     if wrong:
         raise ProtocolError(f"{kind} message of {subject}: wrong type of {', '.join(f'{k} ({type(payload[k]).__name__})' for k in wrong)}")
-    # Defaults are copied: a client that edits a decoded list must not edit them.
-    fields = {k: copy.deepcopy(d) if isinstance(d, (list, dict)) else d for k, d in spec.items() if d is not REQUIRED}
+    # Defaults are copied (a client that edits a decoded list must not edit them),
+    # only those the message leaves out.
+    fields = {k: copy.deepcopy(d) if isinstance(d, (list, dict)) else d for k, d in spec.items() if d is not REQUIRED and k not in payload}
     fields.update(payload)
     return Message(subject, kind, fields)
 
