@@ -327,7 +327,9 @@ class Bridge:
     def _release(self, subject: str) -> None:
         """Send the subject's held pose if its bucket allows, else retry when it will."""
         self.timers.pop(subject, None)
-        bucket = self.buckets.setdefault(subject, TokenBucket(MAX_POSE_RATE_HZ, POSE_BURST))
+        bucket = self.buckets.get(subject)
+        if bucket is None:
+            bucket = self.buckets[subject] = TokenBucket(MAX_POSE_RATE_HZ, POSE_BURST)
         wait = bucket.take(time.monotonic())
         if wait > 0.0:
             self.timers[subject] = self._loop.call_later(wait, self._release, subject)
