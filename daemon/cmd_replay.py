@@ -106,20 +106,14 @@ class _Output:
         pub = self.publisher
         if pub is None:
             return
-        import zmq
-
         pub.poll_subscriptions()
-        try:
-            # Real time: the daemon's never-blocking send. Fast: XPUB_NODROP and a
-            # blocking send with a timeout (backpressure instead of loss).
-            pub.socket.send_multipart(frames, zmq.NOBLOCK if self.realtime or self.dropped else 0, copy=False)
-            pub.sent += 1
-        except zmq.Again:
+        # Real time: the daemon's never-blocking send. Fast: XPUB_NODROP and a
+        # blocking send with a timeout (backpressure instead of loss).
+        if not pub.send_frames(frames, block=not (self.realtime or self.dropped)):
             # A subscriber stalled for the whole timeout: from here on drop as the
             # daemon does, rather than crawl at one message per timeout.
             if not self.dropped:
                 log.warning("a subscriber stopped reading: dropping from now on (counted)")
-            pub.send_dropped += 1
             self.dropped += 1
 
     def close(self) -> None:
@@ -128,7 +122,7 @@ class _Output:
         if self.publisher is not None:
             # As fast as possible, the last messages may still be queued for a slow
             # subscriber: give them time to leave (the daemon's 0.2 s in real time).
-            self.publisher.socket.close(linger=200 if self.realtime else 5000)
+            self.publisher.close(linger_ms=200 if self.realtime else 5000)
 
 
 def replay(args: argparse.Namespace) -> dict[str, Any]:

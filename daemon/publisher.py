@@ -106,8 +106,14 @@ class Publisher:
 
     def send(self, kind: str, fields: dict[str, Any]) -> bool:
         """Publish one message; False (and counted) if ZeroMQ could not take it."""
+        return self.send_frames(wire.encode(self.subject, kind, fields))
+
+    def send_frames(self, frames: list[bytes], block: bool = False) -> bool:
+        """Publish an encoded message: never blocking, or (``block``, for replay
+        with ``XPUB_NODROP``) up to the socket's send timeout; False (and counted)
+        if ZeroMQ could not take it."""
         try:
-            self.socket.send_multipart(wire.encode(self.subject, kind, fields), zmq.NOBLOCK, copy=False)
+            self.socket.send_multipart(frames, 0 if block else zmq.NOBLOCK, copy=False)
         except zmq.Again:
             self.send_dropped += 1
             return False
@@ -121,6 +127,6 @@ class Publisher:
     def send_meta(self) -> None:
         self.send("meta", self.meta)
 
-    def close(self) -> None:
-        """Close the socket, giving queued messages (the last status) 0.2 s to leave."""
-        self.socket.close(linger=200)
+    def close(self, linger_ms: int = 200) -> None:
+        """Close the socket, giving queued messages (the last status) ``linger_ms`` to leave."""
+        self.socket.close(linger=linger_ms)
