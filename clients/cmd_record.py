@@ -256,6 +256,7 @@ class Recorder:
         self.session = ""
         self.key: tuple | None = None
         self.layout = None
+        self.skeleton = None
         self.frame_time = 1.0 / 30.0
         self.limit: int | None = None
         self.last_line: str | None = None
@@ -272,6 +273,7 @@ class Recorder:
 
         sk = frame.skeleton
         self.subject, self.session, self.key = frame.subject, frame.session, _skeleton_key(sk)
+        self.skeleton = sk  # the subscriber hands out this object until a new meta arrives
         self.layout = BvhLayout(sk.joints, sk.parents, sk.offsets, sk.root)
         rate = float(sk.meta.get("rate_hz", 30.0)) or 30.0
         self.frame_time = 1.0 / rate
@@ -299,9 +301,11 @@ class Recorder:
         elif frame.session != self.session:
             self.stop_reason = f"the daemon restarted (session {self.session} -> {frame.session}); recording stopped, not mixing sessions"
             return False
-        elif _skeleton_key(frame.skeleton) != self.key:
-            self.stop_reason = "the daemon's skeleton changed; recording stopped, not mixing skeletons"
-            return False
+        elif frame.skeleton is not self.skeleton:  # a new meta: compare what it says
+            if _skeleton_key(frame.skeleton) != self.key:
+                self.stop_reason = "the daemon's skeleton changed; recording stopped, not mixing skeletons"
+                return False
+            self.skeleton = frame.skeleton
         lines: list[str] = []
         if frame.missed and self.last_line is not None:
             if frame.missed * self.frame_time > MAX_GAP_S:
