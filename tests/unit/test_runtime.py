@@ -1,6 +1,7 @@
 """The Reconstructor: posterior, robustness over long and broken input, behaviour
 changes, no allocation per frame, and the evaluate command on real takes."""
 
+import gc
 import json
 import tracemalloc
 
@@ -115,13 +116,19 @@ def test_a_step_allocates_no_arrays(default_model, walk_and_run, config):
     """The peak of everything allocated during 100 steps, above what was live
     before: a Pose object and a few floats each step (about 1.4 kB), no array
     buffers (the smallest, the K candidates' poses, is 6 kB)."""
-    rec = Reconstructor(default_model, config)
-    rec.warm_up()
-    walk = walk_and_run[0].y
-    for t in range(10):
-        rec.step(walk[t], 0.01 * t)
-    tracemalloc.start()
+    # No garbage collection from the warm-up to the end of the measurement: a full
+    # collection empties CPython's free lists, and the small objects a step then
+    # makes come from malloc and count (a collection triggered by earlier tests'
+    # garbage made this test flaky in CI: 4.5 kB once). Cycles the steps themselves
+    # make stay and count, so this is, if anything, stricter.
+    gc.disable()
     try:
+        rec = Reconstructor(default_model, config)
+        rec.warm_up()
+        walk = walk_and_run[0].y
+        for t in range(10):
+            rec.step(walk[t], 0.01 * t)
+        tracemalloc.start()
         base, _ = tracemalloc.get_traced_memory()
         tracemalloc.reset_peak()
         for t in range(10, 110):
@@ -129,6 +136,7 @@ def test_a_step_allocates_no_arrays(default_model, walk_and_run, config):
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
+        gc.enable()
     assert peak - base < 2048, f"{peak - base} bytes allocated at the peak of a step"
 
 
