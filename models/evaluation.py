@@ -58,7 +58,6 @@ from gaitcast.models.virtual_imu import NoiseModel
 
 DEFAULT_LABEL = r"^(.*?)_?\d*$"
 """The file name (without extension) up to a trailing number."""
-GROUPS = ("legs", "spine_head", "arms", "hands")
 BASELINES = ("nearest_neighbour", "knn_blend", "mean_pose")
 W_GRID = (1, 4, 8, 15)
 K_GRID = (4, 8, 16)
@@ -99,32 +98,6 @@ def label_of(path: str, pattern: str = DEFAULT_LABEL) -> str:
     stem = os.path.splitext(os.path.basename(path))[0]
     m = re.search(pattern, stem)
     return m.group(1) if m and m.groups() and m.group(1) else stem
-
-
-def joint_groups(model: HierarchicalModel) -> dict[str, np.ndarray]:
-    """Joint indices of each group in :data:`GROUPS` (from the joint map)."""
-    names = list(model.meta["skeleton"]["names"])
-    parents = model.arrays["skeleton_parents"]
-    joint = model.joint_index
-
-    def subtree(root: int) -> set[int]:
-        out = {root}
-        for j in range(root + 1, len(names)):
-            if parents[j] in out:
-                out.add(j)
-        return out
-
-    hips = joint("hips")
-    body = subtree(hips)
-    legs = subtree(joint("left_upper_leg")) | subtree(joint("right_upper_leg"))
-    hands = subtree(joint("left_hand")) | subtree(joint("right_hand"))
-    arms = set()
-    for side in ("left", "right"):
-        upper = joint(f"{side}_upper_arm")
-        arms |= subtree(int(parents[upper]) if parents[upper] > hips else upper)
-    arms -= hands
-    spine = body - legs - hands - arms
-    return {g: np.array(sorted(s), dtype=np.int64) for g, s in zip(GROUPS, (legs, spine, arms, hands))}
 
 
 def find_training_files(model: HierarchicalModel, search_dirs: list[str], which: str = "train_files") -> list[str]:
@@ -391,7 +364,7 @@ def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = Ev
     """Score the model (and the baselines) on ``paths``; the JSON-shaped report."""
     if not paths:
         raise DataError("no takes to evaluate")
-    groups = joint_groups(model)
+    groups = model.joint_groups()
     names = list(model.meta["skeleton"]["names"])
     hips = model.joint_index("hips")
     columns = PoseColumns.of(model)

@@ -74,6 +74,8 @@ SCHEMA: dict[str, tuple[str, int]] = {
     "skeleton_offsets": ("<f8", 2),
     "rotation_reference": ("<f4", 2),
 }
+JOINT_GROUPS = ("legs", "spine_head", "arms", "hands")
+"""Joint groups, in the order evaluation reports them (:meth:`HierarchicalModel.joint_groups`)."""
 REQUIRED_META = ("behaviours", "phases", "pose_features", "imu_features", "k_segments", "skeleton")
 
 
@@ -131,6 +133,33 @@ class HierarchicalModel:
     def joint_index(self, part: str) -> int:
         """Skeleton index of a joint-map part (``"hips"``, ``"left_foot"``, ...)."""
         return list(self.meta["skeleton"]["names"]).index(self.meta["joint_map"]["parts"][part].split("/")[0])
+
+    def joint_groups(self) -> dict[str, np.ndarray]:
+        """Joint indices (int64) of each group of :data:`JOINT_GROUPS`, from the
+        joint map: the leg chains below the hips, the hands, the arms from the
+        shoulders, and the rest (hips, spine, neck, head)."""
+        names = list(self.meta["skeleton"]["names"])
+        parents = self.arrays["skeleton_parents"]
+        joint = self.joint_index
+
+        def subtree(root: int) -> set[int]:
+            out = {root}
+            for j in range(root + 1, len(names)):
+                if parents[j] in out:
+                    out.add(j)
+            return out
+
+        hips = joint("hips")
+        body = subtree(hips)
+        legs = subtree(joint("left_upper_leg")) | subtree(joint("right_upper_leg"))
+        hands = subtree(joint("left_hand")) | subtree(joint("right_hand"))
+        arms = set()
+        for side in ("left", "right"):
+            upper = joint(f"{side}_upper_arm")
+            arms |= subtree(int(parents[upper]) if parents[upper] > hips else upper)
+        arms -= hands
+        spine = body - legs - hands - arms
+        return {g: np.array(sorted(s), dtype=np.int64) for g, s in zip(JOINT_GROUPS, (legs, spine, arms, hands))}
 
     def tiled(self, copies: int) -> HierarchicalModel:
         """The model with its segments repeated ``copies`` times (same phases and

@@ -10,7 +10,7 @@ allocates. Each has a pure-numpy reference in :mod:`gaitcast.models.hmm` or belo
   O(S) (the rules of :func:`gaitcast.models.hmm.forward_step`), plus the recovery
   floor: a share ``floor`` of the mass (in all) spread evenly over the segment
   starts, so a filter that lost track can always re-enter.
-- :func:`update`: template emissions (Eq. 8-9), multiplication and scaling (Eq. 14);
+- :func:`update`: template emissions (Eq. 8-9; widths per aligned frame), multiplication and scaling (Eq. 14);
   states whose predicted mass is below ``beam`` times the largest are pruned
   (their emission is not computed and their mass is zero).
 - :func:`summarise`: per segment its mass and most probable state, the K
@@ -105,8 +105,14 @@ def predict(
 
 
 @njit(cache=True, fastmath=True)
-def update(pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, beam: float, z: np.ndarray, alpha: np.ndarray) -> tuple[float, float, float]:
+def update(
+    pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, row: np.ndarray, log_det: np.ndarray, beam: float, z: np.ndarray, alpha: np.ndarray,
+) -> tuple[float, float, float]:
     """Template emissions (Eq. 8-9), product with the prediction and scaling (Eq. 14).
+
+    State i's emission is ``N(y; templates[i], diag(sigma_r^2))`` with its own row
+    ``r = row[i]`` of widths (one row per aligned frame: a running phase's
+    templates spread wider than a walking one's).
 
     Parameters
     ----------
@@ -116,8 +122,12 @@ def update(pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np
         Each state's IMU features.
     y : (D,) float64
         This frame's IMU features.
-    inv_sigma : (D,) float64
-        1 / emission standard deviation per feature.
+    inv_sigma : (R, D) float64
+        1 / emission standard deviation per width row and feature.
+    row : (S,) int64
+        Each state's width row.
+    log_det : (R,) float64
+        ``sum(log sigma_r)`` per row (the Gaussians' normalisers, less ``D/2 log 2 pi``).
     beam : float
         States with ``pred < beam * max(pred)`` are pruned (0: none).
     z : (S,) float64
@@ -128,10 +138,10 @@ def update(pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np
     Returns
     -------
     log_scale : float
-        ``log sum_i pred_i exp(-(z_i - zmin) / 2)``; adding ``-0.5 * zmin`` and the
-        Gaussian's normaliser gives the frame's log-likelihood.
-    zmin : float
-        The smallest distance (the shift that keeps ``exp`` in range).
+        ``log sum_i pred_i exp(-(e_i - emin) / 2)`` with ``e_i = z_i + 2 log_det[row[i]]``;
+        adding ``-0.5 * emin - D/2 log 2 pi`` gives the frame's log-likelihood.
+    emin : float
+        The smallest ``e_i`` (the shift that keeps ``exp`` in range).
     zmean : float
         The posterior mean of ``z`` (how well the frame fits; see confidence).
     """
@@ -141,22 +151,24 @@ def update(pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np
         if pred[i] > top:
             top = pred[i]
     cut = beam * top
-    zmin = 1e300  # finite sentinels: fastmath assumes no infinities
+    emin = 1e300  # finite sentinels: fastmath assumes no infinities
     for i in range(s):
         if pred[i] > cut and pred[i] > 0.0:
+            r0 = row[i]
             acc = 0.0
             for k in range(d):
-                r = (y[k] - templates[i, k]) * inv_sigma[k]
+                r = (y[k] - templates[i, k]) * inv_sigma[r0, k]
                 acc += r * r
             z[i] = acc
-            if acc < zmin:
-                zmin = acc
+            e = acc + 2.0 * log_det[r0]
+            if e < emin:
+                emin = e
         else:
             z[i] = -1.0
     c = 0.0
     for i in range(s):
         if z[i] >= 0.0:
-            v = pred[i] * np.exp(-0.5 * (z[i] - zmin))
+            v = pred[i] * np.exp(-0.5 * (z[i] + 2.0 * log_det[row[i]] - emin))
             alpha[i] = v
             c += v
         else:
@@ -168,7 +180,7 @@ def update(pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np
             if alpha[i] > 0.0:
                 alpha[i] *= inv
                 zmean += alpha[i] * z[i]
-    return np.log(c), zmin, zmean
+    return np.log(c), emin, zmean
 
 
 @njit(cache=True)
@@ -249,6 +261,7 @@ def interpolate(
     cand_q: np.ndarray,
     gain: np.ndarray,
     y: np.ndarray,
+    regress: np.ndarray,
     n_rot: int,
     out: np.ndarray,
 ) -> None:
@@ -256,8 +269,9 @@ def interpolate(
 
     Each candidate k is a training frame state with pose ``cand_x[k]`` and IMU
     features ``cand_y[k]``; its estimate is the conditional mean around it,
-    ``x_k + gain[q_k] (y - y_k)`` (Eq. 5-7 with the frame as the local mean), and
-    the output is their weighted mean (Eq. 10-11, 13). (Centring on the aligned
+    ``x_k + gain[q_k] (y - y_k)`` (Eq. 5-7 with the frame as the local mean) in the
+    columns ``regress`` selects and ``x_k`` in the others, and the output is their
+    weighted mean (Eq. 10-11, 13). (Centring on the aligned
     frame's pooled mean instead, ``mu_x[q] + gain[q] (y - mu_y[q])``, was measured
     on the validation style and was no better.) Stored rotations share one
     hemisphere per joint (the model's rotation reference), so the weighted mean
@@ -271,6 +285,8 @@ def interpolate(
         Each candidate's aligned-frame Gaussian (row of ``gain``), or -1 for none.
     gain : (Q, X, D) float32
     y : (D,) float64
+    regress : (X,) bool
+        The pose columns the regression corrects.
     n_rot : int
         Leading columns that are quaternions (4 per joint).
     out : (X,) float64
@@ -286,7 +302,7 @@ def interpolate(
         q = cand_q[k]
         for j in range(x_dim):
             v = np.float64(cand_x[k, j])
-            if q >= 0:
+            if q >= 0 and regress[j]:
                 for m in range(d):
                     v += gain[q, j, m] * (y[m] - cand_y[k, m])
             out[j] += w * v
@@ -353,15 +369,18 @@ def push(history: np.ndarray, y: np.ndarray) -> None:
 # --- numpy references (tests compare the kernels with these) ---
 
 
-def update_reference(pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, beam: float) -> tuple[np.ndarray, float, float, float]:
-    """:func:`update` in numpy: returns (alpha, log_scale, zmin, zmean)."""
+def update_reference(
+    pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, row: np.ndarray, log_det: np.ndarray, beam: float
+) -> tuple[np.ndarray, float, float, float]:
+    """:func:`update` in numpy: returns (alpha, log_scale, emin, zmean)."""
     keep = (pred > beam * pred.max()) & (pred > 0)
-    z = (((y - templates.astype(np.float64)) * inv_sigma) ** 2).sum(axis=1)
-    zmin = z[keep].min()
-    alpha = np.where(keep, pred * np.exp(-0.5 * (np.where(keep, z, zmin) - zmin)), 0.0)
+    z = (((y - templates.astype(np.float64)) * inv_sigma[row]) ** 2).sum(axis=1)
+    e = z + 2.0 * log_det[row]
+    emin = e[keep].min()
+    alpha = np.where(keep, pred * np.exp(-0.5 * (np.where(keep, e, emin) - emin)), 0.0)
     c = alpha.sum()
     alpha /= c
-    return alpha, float(np.log(c)), float(zmin), float(np.sum(alpha[keep] * z[keep]))
+    return alpha, float(np.log(c)), float(emin), float(np.sum(alpha[keep] * z[keep]))
 
 
 def summarise_reference(alpha: np.ndarray, segment_start: np.ndarray, segment_length: np.ndarray, segment_phase: np.ndarray, k: int, n_phases: int, power: float = 1.0) -> tuple[np.ndarray, ...]:
@@ -375,12 +394,12 @@ def summarise_reference(alpha: np.ndarray, segment_start: np.ndarray, segment_le
     return mass, best, top, w / w.sum(), best[top], np.bincount(segment_phase, weights=mass, minlength=n_phases)
 
 
-def interpolate_reference(weights: np.ndarray, cand_x: np.ndarray, cand_y: np.ndarray, cand_q: np.ndarray, gain: np.ndarray, y: np.ndarray, n_rot: int) -> np.ndarray:
+def interpolate_reference(weights: np.ndarray, cand_x: np.ndarray, cand_y: np.ndarray, cand_q: np.ndarray, gain: np.ndarray, y: np.ndarray, regress: np.ndarray, n_rot: int) -> np.ndarray:
     """:func:`interpolate` in numpy."""
     est = cand_x.astype(np.float64).copy()
     for k, q in enumerate(cand_q):
         if q >= 0:
-            est[k] += gain[q].astype(np.float64) @ (y - cand_y[k])
+            est[k] += np.where(regress, gain[q].astype(np.float64) @ (y - cand_y[k]), 0.0)
     out = weights @ est
     rot = out[:n_rot].reshape(-1, 4)
     out[:n_rot] = (rot / np.linalg.norm(rot, axis=1, keepdims=True)).ravel()

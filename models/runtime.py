@@ -12,12 +12,15 @@ One :class:`Reconstructor` per sensor. Every :meth:`Reconstructor.step`:
    - ``"window"``: the recursion re-run from the prior over the last ``window``
      frames at every step (bounded memory of the past; costs ``window`` times more).
 
-   States whose predicted mass falls below ``beam`` times the largest are pruned.
+   The emissions are the template Gaussians (Eq. 8-9) with widths per phase
+   (``phase_widths``). States whose predicted mass falls below ``beam`` times the
+   largest are pruned.
 2. **Phase posterior** (sum of mass per phase) and the **K segments** with the most
    mass, each at its most probable frame.
 3. **Reactive interpolation** of those K candidates with the Gaussian regression
-   from IMU to pose around each (Eq. 5-7, 10-13); rotations averaged on one
-   hemisphere and renormalised.
+   from IMU to pose around each (Eq. 5-7, 10-13; by default for the hips, legs and
+   root motion only, ``regression_joints``); rotations averaged on one hemisphere
+   and renormalised.
 4. **Velocity-based blending** when the leading candidate jumps to an unrelated
    segment (another take, or not the continuation of the last one): the previous
    motion is carried on and the difference decays with ``blend_half_life``.
@@ -43,6 +46,7 @@ from gaitcast.models.features import FRAME_RATE
 from gaitcast.models.hmm import HierarchicalModel, forward_plan
 
 VARIANTS = ("online", "window")
+REGRESSION_JOINTS = ("legs", "all")
 
 
 def chi2_survival(x: np.ndarray, dof: int) -> np.ndarray:
@@ -108,6 +112,31 @@ def emission_sigma(model: HierarchicalModel, factor: float | None) -> np.ndarray
         return sigma
     chosen = (model.meta.get("validation", {}).get("chosen") or {}).get("sigma_factor", 1.0)
     return sigma / float(chosen) * factor
+
+
+def phase_spread(model: HierarchicalModel) -> np.ndarray:
+    """Each phase's spread of IMU features around its aligned-frame means,
+    relative to the whole model's, (P, D).
+
+    Training's emission widths come from the whole model's spread (the residuals
+    of every state's features around its aligned frame's mean); a running phase's
+    templates spread about twice as wide as a walking one's. Phases with fewer
+    than 10 states get 1 (too few to say).
+    """
+    a = model.arrays
+    phase = a["segment_phase"][a["state_segment"]].astype(np.int64)
+    residual = a["state_y"].astype(np.float32) - a["gauss_mu_y"][a["phase_gauss_start"][phase] + a["state_frame"]]
+    total = np.maximum(residual.std(axis=0), 1e-3)
+    p = len(a["phase_next"])
+    count = np.bincount(phase, minlength=p).astype(np.float64)
+    out = np.ones((p, residual.shape[1]))
+    known = count >= 10
+    for d in range(residual.shape[1]):
+        col = residual[:, d].astype(np.float64)
+        mean = np.bincount(phase, weights=col, minlength=p)[known] / count[known]
+        var = np.bincount(phase, weights=col * col, minlength=p)[known] / count[known] - mean * mean
+        out[known, d] = np.maximum(np.sqrt(np.maximum(var, 0.0)), 1e-3) / total[d]
+    return out
 
 
 class HeadingFilter:
@@ -227,9 +256,17 @@ class RuntimeConfig:
     beam : float
         Relative mass below which states are pruned (0: keep all).
     k : int or None
-        Segments interpolated (None: the model's choice).
+        Segments interpolated (None: the model's choice, made in training on
+        held-out takes of its own styles; 64 was chosen on the validation style:
+        a broader average generalises better to a new gait).
     regression : bool
         Apply the Gaussian regression around each candidate (Eq. 5-7).
+    regression_joints : {"legs", "all"}
+        Which rotations the regression corrects: ``"legs"``, the hips and the leg
+        chains (the shin's sensor measures them; the root motion, height and
+        contacts are always corrected), or ``"all"``, every joint. On the
+        validation style the regression made the arms and hands worse (it passes
+        sensor noise on to joints the shin only constrains through the phase).
     blend_half_life : float
         Seconds for a blending offset to halve (0, the default: no blending; on
         the validation style it cost accuracy at every setting tried, see the README).
@@ -249,6 +286,10 @@ class RuntimeConfig:
         Emission widths as this factor times the training residual spread of the
         IMU features (:func:`emission_sigma`); None: the model's own factor (chosen
         in training by held-out log-likelihood, not by pose error).
+    phase_widths : float
+        How far each phase's emission widths follow its own spread of IMU
+        features (:func:`phase_spread`), as a power of it: 0, one width for every
+        phase (the paper's template emission); 1, each phase fully its own.
     weight_power : float
         Candidates are weighted by their segment's mass to this power (1: in
         proportion; smaller: more evenly, a broader average).
@@ -263,15 +304,17 @@ class RuntimeConfig:
     window: int = 15
     floor: float = 1e-3
     beam: float = 1e-7
-    k: int | None = None
+    k: int | None = 64
     regression: bool = True
+    regression_joints: str = "legs"
     blend_half_life: float = 0.0
     blend_threshold_deg: float = 15.0
     foot_cleanup: bool = False
     confidence_smoothing: float = 0.3
     heading_tolerance_deg: float = 10.0
     heading_gain: float = 0.15
-    emission_factor: float | None = 0.5
+    emission_factor: float | None = 0.6
+    phase_widths: float = 0.5
     weight_power: float = 0.5
     mount_tolerance_deg: float = 6.0
 
@@ -282,6 +325,10 @@ class RuntimeConfig:
             raise ValueError("window must be >= 1, floor and beam in [0, 1)")
         if self.k is not None and self.k < 1:
             raise ValueError("k must be >= 1")
+        if self.regression_joints not in REGRESSION_JOINTS:
+            raise ValueError(f"regression_joints {self.regression_joints!r}: one of {', '.join(REGRESSION_JOINTS)}")
+        if not 0.0 <= self.phase_widths <= 1.0:
+            raise ValueError("phase_widths must be in [0, 1]")
         if self.emission_factor is not None and not self.emission_factor > 0:
             raise ValueError("emission_factor must be positive")
 
@@ -359,8 +406,14 @@ class Reconstructor:
         sigma = emission_sigma(model, config.emission_factor)
         up = [i for i, name in enumerate(model.meta["imu_features"]["names"]) if name.startswith("up_")]
         sigma[up] = np.maximum(sigma[up], np.sin(np.radians(config.mount_tolerance_deg)))
-        self._inv_sigma = 1.0 / sigma
-        self._log_norm = float(-np.sum(np.log(sigma)) - 0.5 * len(sigma) * np.log(2 * np.pi))
+        widths = sigma[None, :] * phase_spread(model) ** config.phase_widths  # (P, D)
+        q_phase = np.zeros(len(a["gauss_mu_y"]), dtype=np.int64)  # the phase of each aligned frame
+        for p_, (start, n) in enumerate(zip(a["phase_gauss_start"], a["phase_frames"])):
+            q_phase[start : start + n] = p_
+        widths = widths[q_phase]  # (Q, D): one row per aligned frame, the rows _state_q indexes
+        self._inv_sigma = 1.0 / widths
+        self._log_det = np.log(widths).sum(axis=1)
+        self._log_norm = float(-0.5 * len(sigma) * np.log(2 * np.pi))
         self._gain = np.ascontiguousarray(a["gauss_gain"], dtype=np.float32)
         self._state_q = i64(a["phase_gauss_start"][a["segment_phase"][a["state_segment"]]] + a["state_frame"])
         self._segment_start = i64(a["segment_start"])
@@ -393,6 +446,7 @@ class Reconstructor:
         self._cand_x = np.empty((self.k, x_dim), dtype=np.float32)
         self._cand_y = np.empty((self.k, d), dtype=np.float32)
         self._y = np.empty(d)
+        self._regress = self._regressed_columns(model, x_dim)
         self._raw = np.empty(x_dim)
         self._out = np.empty(x_dim)
         self._prev = np.empty(x_dim)
@@ -496,16 +550,16 @@ class Reconstructor:
         else:
             self._y[:] = 0.0
         if cfg.variant == "online":
-            log_c, zmin, zmean = self._filter_step(self._y, informative, first=self._frames == 0)
+            log_c, emin, zmean = self._filter_step(self._y, informative, first=self._frames == 0)
         else:
             # Re-run from the prior over the last `window` informative frames (a
             # dropout adds none: its output repeats the last one's).
             if informative:
                 kernels.push(self._history, self._y)
             n = min(self._informative, cfg.window)
-            log_c = zmin = zmean = 0.0
+            log_c = emin = zmean = 0.0
             for i in range(cfg.window - n, cfg.window):
-                log_c, zmin, zmean = self._filter_step(self._history[i], True, first=i == cfg.window - n)
+                log_c, emin, zmean = self._filter_step(self._history[i], True, first=i == cfg.window - n)
         kernels.summarise(
             self._alpha, self._segment_start, self._segment_length, self._segment_phase,
             self._segment_mass, self._segment_best, self.config.weight_power, self._top, self._weights, self._cand_state, self._phase_posterior,
@@ -537,7 +591,7 @@ class Reconstructor:
             phase_posterior=self._phase_posterior,
             confidence=self._confidence,
             contacts=self._contacts,
-            log_likelihood=(log_c - 0.5 * zmin + self._log_norm) if informative else 0.0,
+            log_likelihood=(log_c - 0.5 * emin + self._log_norm) if informative else 0.0,
         )
 
     @property
@@ -574,7 +628,7 @@ class Reconstructor:
         if not informative:
             alpha[:] = self._pred
             return 0.0, 0.0, 0.0
-        return kernels.update(self._pred, self._templates, y, self._inv_sigma, cfg.beam, self._z, alpha)
+        return kernels.update(self._pred, self._templates, y, self._inv_sigma, self._state_q, self._log_det, cfg.beam, self._z, alpha)
 
     def _interpolate(self, informative: bool) -> None:
         kernels.gather(self._cand_state, self._state_x, self._cand_x)
@@ -583,7 +637,18 @@ class Reconstructor:
             np.take(self._state_q, self._cand_state, out=self._cand_q, mode="clip")  # "clip": no temporary
         else:
             self._cand_q[:] = -1  # a dropout says nothing to regress on
-        kernels.interpolate(self._weights, self._cand_x, self._cand_y, self._cand_q, self._gain, self._y, self.n_rot, self._raw)
+        kernels.interpolate(self._weights, self._cand_x, self._cand_y, self._cand_q, self._gain, self._y, self._regress, self.n_rot, self._raw)
+
+    def _regressed_columns(self, model: HierarchicalModel, x_dim: int) -> np.ndarray:
+        """(X,) bool: the pose columns the regression corrects (``regression_joints``)."""
+        mask = np.ones(x_dim, dtype=np.bool_)
+        if self.config.regression_joints == "legs":
+            groups = model.joint_groups()
+            kept = set(groups["legs"].tolist()) | {model.joint_index("hips")}
+            for j in range(self.n_rot // 4):
+                if j not in kept:
+                    mask[4 * j : 4 * j + 4] = False
+        return mask
 
     def _related(self, before: int, now: int) -> bool:
         """Whether segment ``now`` continues segment ``before`` (same take, the same

@@ -94,12 +94,15 @@ def test_update_equals_the_numpy_reference(seed, beam):
     pred = rng.dirichlet(np.ones(model.num_states))
     templates = model.arrays["state_y"].astype(np.float32)
     y = rng.normal(size=templates.shape[1])
-    inv_sigma = 1.0 / model.arrays["emission_sigma"].astype(np.float64)
+    rows = 3  # width rows (aligned frames), each state on one of them
+    sigma = model.arrays["emission_sigma"].astype(np.float64) * rng.uniform(0.5, 2.0, size=(rows, templates.shape[1]))
+    row = rng.integers(0, rows, size=model.num_states)
+    log_det = np.log(sigma).sum(axis=1)
     alpha = np.empty(model.num_states)
-    log_c, zmin, zmean = kernels.update(pred, templates, y, inv_sigma, beam, np.empty(model.num_states), alpha)
-    ref_alpha, ref_c, ref_zmin, ref_zmean = kernels.update_reference(pred, templates, y, inv_sigma, beam)
+    log_c, emin, zmean = kernels.update(pred, templates, y, 1.0 / sigma, row, log_det, beam, np.empty(model.num_states), alpha)
+    ref_alpha, ref_c, ref_emin, ref_zmean = kernels.update_reference(pred, templates, y, 1.0 / sigma, row, log_det, beam)
     np.testing.assert_allclose(alpha, ref_alpha, rtol=1e-9, atol=1e-15, err_msg=f"seed {seed}")
-    assert (log_c, zmin, zmean) == pytest.approx((ref_c, ref_zmin, ref_zmean), rel=1e-9)
+    assert (log_c, emin, zmean) == pytest.approx((ref_c, ref_emin, ref_zmean), rel=1e-9)
     assert alpha.sum() == pytest.approx(1.0)
     if beam:
         assert np.all(alpha[pred <= beam * pred.max()] == 0.0)
@@ -133,11 +136,16 @@ def test_interpolate_equals_the_numpy_reference(seed):
     cand_q = rng.integers(-1, q, size=k)
     gain = rng.normal(size=(q, x_dim, d)).astype(np.float32)
     y = rng.normal(size=d)
+    regress = rng.random(x_dim) < 0.5
     out = np.empty(x_dim)
-    kernels.interpolate(w, cand_x, cand_y, cand_q, gain, y, 12, out)
-    want = kernels.interpolate_reference(w, cand_x, cand_y, cand_q, gain, y, 12)
+    kernels.interpolate(w, cand_x, cand_y, cand_q, gain, y, regress, 12, out)
+    want = kernels.interpolate_reference(w, cand_x, cand_y, cand_q, gain, y, regress, 12)
     np.testing.assert_allclose(out, want, rtol=1e-5, atol=1e-5, err_msg=f"seed {seed}")
     assert np.linalg.norm(out[:12].reshape(-1, 4), axis=1) == pytest.approx(np.ones(3))
+    # Columns the mask leaves out are the plain weighted mean of the candidates.
+    plain = w @ cand_x.astype(np.float64)
+    free = np.flatnonzero(~regress[12:]) + 12
+    np.testing.assert_allclose(out[free], plain[free], rtol=1e-5, atol=1e-5, err_msg=f"seed {seed}")
 
 
 def test_known_answer_two_state_forward():
@@ -169,17 +177,29 @@ def test_known_answer_two_state_forward():
     expected = np.log(alpha.sum())
     plan, arrs = plan_arrays(model)
     al, pred = np.full(2, 0.5), np.empty(2)
-    inv = np.ones(1)
+    inv, row, log_det = np.ones((1, 1)), np.zeros(2, dtype=np.int64), np.zeros(1)
     total = 0.0
     for i, y in enumerate(ys):
         if i:
             kernels.predict(al, *arrs, t.frame_self, t.frame_next, t.frame_skip, 0.0, pred, np.empty(1), np.empty(1))
         else:
             pred[:] = 0.5
-        log_c, zmin, _ = kernels.update(pred, model.arrays["state_y"].astype(np.float32), np.array([y]), inv, 0.0, np.empty(2), al)
-        total += log_c - 0.5 * zmin - 0.5 * np.log(2 * np.pi)
+        log_c, emin, _ = kernels.update(pred, model.arrays["state_y"].astype(np.float32), np.array([y]), inv, row, log_det, 0.0, np.empty(2), al)
+        total += log_c - 0.5 * emin - 0.5 * np.log(2 * np.pi)
     assert total == pytest.approx(expected, abs=1e-10)
     assert expected == pytest.approx(-4.79443, abs=1e-5)  # pinned: the hand recursion above
+
+
+def test_the_likelihood_with_a_width_per_row_is_the_mixture_of_gaussians():
+    """Two states, widths 1 and 2: one step gives log(0.5 N(y; 0, 1) + 0.5 N(y; 2, 4))."""
+    sigma = np.array([[1.0], [2.0]])
+    y = 1.5
+    log_c, emin, _ = kernels.update(
+        np.array([0.5, 0.5]), np.array([[0.0], [2.0]], dtype=np.float32), np.array([y]), 1.0 / sigma,
+        np.array([0, 1]), np.log(sigma).sum(axis=1), 0.0, np.empty(2), np.empty(2),
+    )
+    normal = lambda x, m, s: np.exp(-0.5 * ((x - m) / s) ** 2) / (s * np.sqrt(2 * np.pi))  # noqa: E731
+    assert log_c - 0.5 * emin - 0.5 * np.log(2 * np.pi) == pytest.approx(np.log(0.5 * normal(y, 0, 1) + 0.5 * normal(y, 2, 2)), abs=1e-12)
 
 
 def test_push_shifts_the_history():

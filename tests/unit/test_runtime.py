@@ -10,7 +10,7 @@ import pytest
 
 from gaitcast.cli import main as cli
 from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.runtime import Reconstructor, RuntimeConfig
+from gaitcast.models.runtime import Reconstructor, RuntimeConfig, phase_spread
 from gaitcast.models.samples import resolve_bvh, resolve_model
 from gaitcast.models.training import TrainConfig, prepare_take
 
@@ -37,6 +37,43 @@ def test_posteriors_sum_to_one_and_poses_are_unit_quaternions(small_model, walk_
         assert pose.phase_posterior.sum() == pytest.approx(1.0)
         assert np.linalg.norm(pose.rotations, axis=1) == pytest.approx(np.ones(rec.num_joints))
         assert 0.0 <= pose.confidence <= 1.0 and np.all((pose.contacts >= 0) & (pose.contacts <= 1))
+
+
+def test_the_regression_corrects_the_hips_and_legs_only_by_default(default_model, walk_and_run):
+    """``regression_joints="legs"``: the hips, legs and root columns as with the
+    regression on every joint, the other joints as with no regression at all."""
+    groups = default_model.joint_groups()
+    legs = np.concatenate([groups["legs"], [default_model.joint_index("hips")]])
+    upper = np.concatenate([groups[g] for g in ("spine_head", "arms", "hands") if len(groups[g])])
+    upper = upper[upper != default_model.joint_index("hips")]
+    recs = {name: Reconstructor(default_model, RuntimeConfig(**kw)) for name, kw in {
+        "legs": {}, "all": {"regression_joints": "all"}, "none": {"regression": False}}.items()}
+    differs = 0.0
+    for y in walk_and_run[0].y[:40]:
+        poses = {name: rec.step(y) for name, rec in recs.items()}
+        rot = {name: pose.rotations.copy() for name, pose in poses.items()}
+        np.testing.assert_allclose(rot["legs"][legs], rot["all"][legs], atol=1e-9)
+        np.testing.assert_allclose(rot["legs"][upper], rot["none"][upper], atol=1e-9)
+        assert poses["legs"].root_height == pytest.approx(poses["all"].root_height, abs=1e-12)
+        differs = max(differs, float(np.abs(rot["all"][upper] - rot["none"][upper]).max()))
+    assert differs > 1e-3  # the regression does move the upper body when asked to
+    with pytest.raises(ValueError, match="regression_joints"):
+        RuntimeConfig(regression_joints="arms")
+
+
+def test_phase_spread_is_each_phases_residual_spread_over_the_models(default_model):
+    a = default_model.arrays
+    phase = a["segment_phase"][a["state_segment"]]
+    residual = a["state_y"].astype(np.float64) - a["gauss_mu_y"][a["phase_gauss_start"][phase] + a["state_frame"]]
+    total = np.maximum(residual.std(axis=0), 1e-3)
+    got = phase_spread(default_model)
+    assert got.shape == (len(a["phase_next"]), a["state_y"].shape[1])
+    for p in range(len(got)):
+        rows = residual[phase == p]
+        want = np.maximum(rows.std(axis=0), 1e-3) / total if len(rows) >= 10 else np.ones(len(total))
+        np.testing.assert_allclose(got[p], want, rtol=1e-4, err_msg=default_model.meta["phases"][p])
+    behaviour = np.array([b for b, _ in default_model.meta["phases"]])
+    assert got[behaviour == "run", :3].mean() > 1.3 * got[behaviour == "walk", :3].mean()  # a running shin's accelerations spread wider
 
 
 def test_an_hour_of_input_with_dropouts_stays_finite_and_recovers(small_model, walk_and_run):
