@@ -4,8 +4,9 @@
 
 `gaitcast bench` times one configuration; on a virtual machine whose speed varies
 from day to day its figures cannot say whether a settings change cost anything.
-This times the previous defaults (K = 16, one emission width for every phase,
-the regression on every joint) and the current ones, alternately, ``rounds``
+This times the previous defaults (the model's own K, 8 for the bundled model;
+one emission width for every phase; the regression on every joint) and the
+current ones, alternately, ``rounds``
 times each, on the default model tiled ``copies`` times (10: 1.1 million
 training frames), over a real walk's IMU features, one step at a time after a
 warm-up; p50 and p99 per round, microseconds.
@@ -25,7 +26,7 @@ from gaitcast.models.samples import resolve_bvh, resolve_model
 from gaitcast.models.training import TrainConfig, prepare_take
 
 SETTINGS = {
-    "previous (K 16, one width, regression on all joints)": RuntimeConfig(k=16, phase_widths=0.0, regression_joints="all", emission_factor=0.5),
+    "previous (model's K, one width, regression on all joints)": RuntimeConfig(k=0, phase_widths=0.0, regression_joints="all", emission_factor=0.5),
     "current defaults": RuntimeConfig(),
 }
 

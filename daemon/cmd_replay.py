@@ -49,7 +49,7 @@ import logging
 import os
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgpack
 import numpy as np
@@ -57,6 +57,9 @@ import numpy as np
 from gaitcast.argtypes import positive_float
 from gaitcast.errors import ConfigError, DataError, ModelError
 from gaitcast.protocol import wire
+
+if TYPE_CHECKING:  # the daemon's runtime is imported only when a replay runs
+    from gaitcast.models.runtime import RuntimeConfig
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +74,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wait-subscriber", type=positive_float, metavar="S", help="with --bind: wait up to S seconds for a subscription first")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     return p
+
+
+def recorded_runtime(settings: dict, where: str = "recording") -> RuntimeConfig:
+    """The runtime settings a recording's header names; a setting it lacks (or
+    leaves null) is what it did when the recording was made (:data:`RECORDED_BEFORE`),
+    not today's default; settings this gaitcast does not know are logged and ignored."""
+    from gaitcast.models.runtime import RECORDED_BEFORE, RuntimeConfig  # numba: only when replaying
+
+    known = {f.name for f in dataclasses.fields(RuntimeConfig)}
+    unknown = sorted(set(settings) - known)
+    if unknown:
+        log.warning("recorded runtime settings this gaitcast does not know, ignored: %s", ", ".join(unknown))
+    merged = dict(RECORDED_BEFORE)
+    merged.update({k: v for k, v in settings.items() if k in known and v is not None})
+    try:
+        return RuntimeConfig(**merged)
+    except (TypeError, ValueError) as e:
+        raise DataError(f"{where}: recorded runtime settings: {e}") from None
 
 
 def choose_model(requested: str | None, header: dict[str, Any]) -> tuple[str, str]:
@@ -134,7 +155,6 @@ def replay(args: argparse.Namespace) -> dict[str, Any]:
     from gaitcast.daemon.service import imu_fields, meta_fields, pose_fields
     from gaitcast.models.features import FRAME_RATE
     from gaitcast.models.hmm import HierarchicalModel
-    from gaitcast.models.runtime import RuntimeConfig
     from gaitcast.models.samples import resolve_model
 
     t_start = time.monotonic()
@@ -153,15 +173,7 @@ def replay(args: argparse.Namespace) -> dict[str, Any]:
     recorded_hash = (h.get("model") or {}).get("hash", "")
     if recorded_hash and model.sha256 != recorded_hash:
         log.warning("model %s (%s) is not the recorded one (%s): frames will differ from the live ones", spec, model.sha256[:12], recorded_hash[:12])
-    settings = dict(h.get("runtime") or {})
-    known = {f.name for f in dataclasses.fields(RuntimeConfig)}
-    unknown = sorted(set(settings) - known)
-    if unknown:
-        log.warning("recorded runtime settings this gaitcast does not know, ignored: %s", ", ".join(unknown))
-    try:
-        runtime = RuntimeConfig(**{k: v for k, v in settings.items() if k in known})
-    except (TypeError, ValueError) as e:
-        raise DataError(f"{args.recording}: recorded runtime settings: {e}") from None
+    runtime = recorded_runtime(h.get("runtime") or {}, args.recording)
     publish = h.get("publish") or {}
     with_imu = bool(publish.get("imu", True))
     meta_every = max(1, round(float(publish.get("meta_interval_s", 1.0)) * FRAME_RATE))

@@ -242,7 +242,8 @@ def _toml_value(value: Any) -> str:
 
 def to_toml(config: DaemonConfig) -> str:
     """``config`` as TOML that :func:`load_config` reads back to the same config
-    (keys that are None, such as ``runtime.k`` meaning "the model's", are left out)."""
+    (keys that are None, which TOML cannot write, are left out: a config read from
+    TOML holds None only where that is the key's default)."""
     lines = []
     tables = []
     for key, value in config.as_dict().items():

@@ -111,8 +111,8 @@ def update(
     """Template emissions (Eq. 8-9), product with the prediction and scaling (Eq. 14).
 
     State i's emission is ``N(y; templates[i], diag(sigma_r^2))`` with its own row
-    ``r = row[i]`` of widths (one row per aligned frame: a running phase's
-    templates spread wider than a walking one's).
+    ``r = row[i]`` of widths (the runtime gives each phase its own: a running
+    phase's templates spread wider than a walking one's).
 
     Parameters
     ----------
@@ -127,7 +127,8 @@ def update(
     row : (S,) int64
         Each state's width row.
     log_det : (R,) float64
-        ``sum(log sigma_r)`` per row (the Gaussians' normalisers, less ``D/2 log 2 pi``).
+        ``sum(log sigma_r)`` per row (minus the log of the Gaussians' normaliser,
+        less ``D/2 log 2 pi``).
     beam : float
         States with ``pred < beam * max(pred)`` are pruned (0: none).
     z : (S,) float64

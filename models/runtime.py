@@ -120,8 +120,8 @@ def phase_spread(model: HierarchicalModel) -> np.ndarray:
 
     Training's emission widths come from the whole model's spread (the residuals
     of every state's features around its aligned frame's mean); a running phase's
-    templates spread about twice as wide as a walking one's. Phases with fewer
-    than 10 states get 1 (too few to say).
+    templates spread about twice as wide as a walking one's. Phases of fewer than
+    3 segments get 1 (too few to say: one segment is its own mean).
     """
     a = model.arrays
     phase = a["segment_phase"][a["state_segment"]].astype(np.int64)
@@ -130,7 +130,7 @@ def phase_spread(model: HierarchicalModel) -> np.ndarray:
     p = len(a["phase_next"])
     count = np.bincount(phase, minlength=p).astype(np.float64)
     out = np.ones((p, residual.shape[1]))
-    known = count >= 10
+    known = np.bincount(a["segment_phase"], minlength=p) >= 3
     for d in range(residual.shape[1]):
         col = residual[:, d].astype(np.float64)
         mean = np.bincount(phase, weights=col, minlength=p)[known] / count[known]
@@ -255,10 +255,10 @@ class RuntimeConfig:
         Share of the mass spread over segment starts per frame (``"online"``).
     beam : float
         Relative mass below which states are pruned (0: keep all).
-    k : int or None
-        Segments interpolated (None: the model's choice, made in training on
-        held-out takes of its own styles; 64 was chosen on the validation style:
-        a broader average generalises better to a new gait).
+    k : int
+        Segments interpolated; 0: the model's own choice (made in training on
+        held-out takes of its own styles: 8 for the bundled model). 64 was chosen
+        on the validation style: a broader average generalises better to a new gait.
     regression : bool
         Apply the Gaussian regression around each candidate (Eq. 5-7).
     regression_joints : {"legs", "all"}
@@ -304,7 +304,7 @@ class RuntimeConfig:
     window: int = 15
     floor: float = 1e-3
     beam: float = 1e-7
-    k: int | None = 64
+    k: int = 64
     regression: bool = True
     regression_joints: str = "legs"
     blend_half_life: float = 0.0
@@ -323,14 +323,20 @@ class RuntimeConfig:
             raise ValueError(f"variant {self.variant!r}: one of {', '.join(VARIANTS)}")
         if self.window < 1 or not 0.0 <= self.floor < 1.0 or not 0.0 <= self.beam < 1.0:
             raise ValueError("window must be >= 1, floor and beam in [0, 1)")
-        if self.k is not None and self.k < 1:
-            raise ValueError("k must be >= 1")
+        if self.k < 0:
+            raise ValueError("k must be >= 0 (0: the model's own choice)")
         if self.regression_joints not in REGRESSION_JOINTS:
             raise ValueError(f"regression_joints {self.regression_joints!r}: one of {', '.join(REGRESSION_JOINTS)}")
         if not 0.0 <= self.phase_widths <= 1.0:
             raise ValueError("phase_widths must be in [0, 1]")
         if self.emission_factor is not None and not self.emission_factor > 0:
             raise ValueError("emission_factor must be positive")
+
+
+RECORDED_BEFORE = {"phase_widths": 0.0, "regression_joints": "all", "k": 0}
+"""What a runtime setting an older recording's header lacks did then (before it
+existed, or before its default changed from "the model's"), so that a replay
+reproduces the live run."""
 
 
 @dataclass
@@ -403,17 +409,18 @@ class Reconstructor:
         # float16 rows as their bit patterns: kernels.gather converts the K it needs.
         self._state_x = np.ascontiguousarray(a["state_x"], dtype=np.float16).view(np.uint16)
         self._state_y = np.ascontiguousarray(a["state_y"], dtype=np.float16).view(np.uint16)
-        sigma = emission_sigma(model, config.emission_factor)
+        widths = emission_sigma(model, config.emission_factor)[None, :] * phase_spread(model) ** config.phase_widths  # (P, D)
         up = [i for i, name in enumerate(model.meta["imu_features"]["names"]) if name.startswith("up_")]
-        sigma[up] = np.maximum(sigma[up], np.sin(np.radians(config.mount_tolerance_deg)))
-        widths = sigma[None, :] * phase_spread(model) ** config.phase_widths  # (P, D)
-        q_phase = np.zeros(len(a["gauss_mu_y"]), dtype=np.int64)  # the phase of each aligned frame
+        widths[:, up] = np.maximum(widths[:, up], np.sin(np.radians(config.mount_tolerance_deg)))
+        # One row per aligned frame (each phase's row repeated): the states' rows
+        # are then _state_q, which the regression needs anyway, not a new (S,) array.
+        q_phase = np.zeros(len(a["gauss_mu_y"]), dtype=np.int64)
         for p_, (start, n) in enumerate(zip(a["phase_gauss_start"], a["phase_frames"])):
             q_phase[start : start + n] = p_
-        widths = widths[q_phase]  # (Q, D): one row per aligned frame, the rows _state_q indexes
+        widths = widths[q_phase]  # (Q, D)
         self._inv_sigma = 1.0 / widths
         self._log_det = np.log(widths).sum(axis=1)
-        self._log_norm = float(-0.5 * len(sigma) * np.log(2 * np.pi))
+        self._log_norm = float(-0.5 * widths.shape[1] * np.log(2 * np.pi))
         self._gain = np.ascontiguousarray(a["gauss_gain"], dtype=np.float32)
         self._state_q = i64(a["phase_gauss_start"][a["segment_phase"][a["state_segment"]]] + a["state_frame"])
         self._segment_start = i64(a["segment_start"])

@@ -361,3 +361,22 @@ def test_status_fields_are_in_the_wire_protocol():
 
     for key, default in {"recording": False, "recording_path": "", "recorded_samples": 0, "recording_error": ""}.items():
         assert wire.FIELDS["status"][key] == default
+
+
+def test_a_replay_runs_with_the_settings_the_recording_was_made_with(caplog):
+    """A header from before a setting existed (or left null) means the behaviour
+    of then, not today's default; today's header gives today's config back."""
+    import dataclasses
+
+    from gaitcast.daemon.cmd_replay import recorded_runtime
+    from gaitcast.models.runtime import RuntimeConfig
+
+    today = dataclasses.asdict(RuntimeConfig())
+    assert recorded_runtime(today) == RuntimeConfig()
+    older = {k: v for k, v in today.items() if k not in ("phase_widths", "regression_joints")}
+    older.update(k=None, emission_factor=0.5, future_knob=3)
+    got = recorded_runtime(older)
+    assert (got.phase_widths, got.regression_joints, got.k, got.emission_factor) == (0.0, "all", 0, 0.5)
+    assert "future_knob" in caplog.text
+    with pytest.raises(DataError, match="rec.gcr: recorded runtime settings: .*regression_joints"):
+        recorded_runtime({"regression_joints": "arms"}, "rec.gcr")

@@ -61,19 +61,35 @@ def test_the_regression_corrects_the_hips_and_legs_only_by_default(default_model
         RuntimeConfig(regression_joints="arms")
 
 
-def test_phase_spread_is_each_phases_residual_spread_over_the_models(default_model):
-    a = default_model.arrays
+@pytest.mark.parametrize("which", ["default", "small"])
+def test_phase_spread_is_each_phases_residual_spread_over_the_models(which, default_model, small_model):
+    model = default_model if which == "default" else small_model[0]
+    a = model.arrays
     phase = a["segment_phase"][a["state_segment"]]
     residual = a["state_y"].astype(np.float64) - a["gauss_mu_y"][a["phase_gauss_start"][phase] + a["state_frame"]]
     total = np.maximum(residual.std(axis=0), 1e-3)
-    got = phase_spread(default_model)
+    got = phase_spread(model)
     assert got.shape == (len(a["phase_next"]), a["state_y"].shape[1])
+    segments = np.bincount(a["segment_phase"], minlength=len(got))
     for p in range(len(got)):
         rows = residual[phase == p]
-        want = np.maximum(rows.std(axis=0), 1e-3) / total if len(rows) >= 10 else np.ones(len(total))
-        np.testing.assert_allclose(got[p], want, rtol=1e-4, err_msg=default_model.meta["phases"][p])
-    behaviour = np.array([b for b, _ in default_model.meta["phases"]])
-    assert got[behaviour == "run", :3].mean() > 1.3 * got[behaviour == "walk", :3].mean()  # a running shin's accelerations spread wider
+        want = np.maximum(rows.std(axis=0), 1e-3) / total if segments[p] >= 3 else np.ones(len(total))
+        np.testing.assert_allclose(got[p], want, rtol=1e-4, err_msg=model.meta["phases"][p])
+    if which == "small":  # two takes: some phases have fewer than 3 segments, and they get 1
+        assert np.any(segments < 3) and np.all(got[segments < 3] == 1.0)
+    else:
+        behaviour = np.array([b for b, _ in model.meta["phases"]])
+        assert got[behaviour == "run", :3].mean() > 1.3 * got[behaviour == "walk", :3].mean()  # a running shin's accelerations spread wider
+
+
+def test_emission_widths_differ_by_phase_and_respect_the_mount_tolerance(default_model):
+    names = default_model.meta["imu_features"]["names"]
+    up = [i for i, name in enumerate(names) if name.startswith("up_")]
+    widths = 1.0 / Reconstructor(default_model, RuntimeConfig(mount_tolerance_deg=6.0))._inv_sigma  # (Q, D)
+    assert widths[:, up].min() >= np.sin(np.radians(6.0)) - 1e-12
+    assert widths[:, 0].max() > 1.3 * widths[:, 0].min()  # phases differ (phase_widths 0.5)
+    single = 1.0 / Reconstructor(default_model, RuntimeConfig(phase_widths=0.0))._inv_sigma
+    np.testing.assert_allclose(single, np.broadcast_to(single[0], single.shape))  # 0: one width for all
 
 
 def test_an_hour_of_input_with_dropouts_stays_finite_and_recovers(small_model, walk_and_run):
