@@ -134,6 +134,11 @@ class HierarchicalModel:
         """Skeleton index of a joint-map part (``"hips"``, ``"left_foot"``, ...)."""
         return list(self.meta["skeleton"]["names"]).index(self.meta["joint_map"]["parts"][part].split("/")[0])
 
+    def aligned_frames(self) -> np.ndarray:
+        """Each state's aligned frame: its row of the phase Gaussians (``gauss_*``), (S,) int64."""
+        a = self.arrays
+        return a["phase_gauss_start"][a["segment_phase"][a["state_segment"]]].astype(np.int64) + a["state_frame"]
+
     def joint_groups(self) -> dict[str, np.ndarray]:
         """Joint indices (int64) of each group of :data:`JOINT_GROUPS`, from the
         joint map: the leg chains below the hips, the hands, the arms from the

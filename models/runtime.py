@@ -125,7 +125,7 @@ def phase_spread(model: HierarchicalModel) -> np.ndarray:
     """
     a = model.arrays
     phase = a["segment_phase"][a["state_segment"]].astype(np.int64)
-    residual = a["state_y"].astype(np.float32) - a["gauss_mu_y"][a["phase_gauss_start"][phase] + a["state_frame"]]
+    residual = a["state_y"].astype(np.float32) - a["gauss_mu_y"][model.aligned_frames()]
     total = np.maximum(residual.std(axis=0), 1e-3)
     p = len(a["phase_next"])
     count = np.bincount(phase, minlength=p).astype(np.float64)
@@ -422,7 +422,7 @@ class Reconstructor:
         self._log_det = np.log(widths).sum(axis=1)
         self._log_norm = float(-0.5 * widths.shape[1] * np.log(2 * np.pi))
         self._gain = np.ascontiguousarray(a["gauss_gain"], dtype=np.float32)
-        self._state_q = i64(a["phase_gauss_start"][a["segment_phase"][a["state_segment"]]] + a["state_frame"])
+        self._state_q = model.aligned_frames()
         self._segment_start = i64(a["segment_start"])
         self._segment_length = i64(a["segment_length"])
         self._segment_phase = i64(a["segment_phase"])

@@ -61,8 +61,7 @@ HEADER_FIELDS = (
 _CODES = {"U": "Q", "u": "I", "b": "B", "B": "H", "f": "f", "S": "s"}
 
 
-def checksum(data: bytes) -> int:
-    return sum(data) % 256
+checksum = ts.checksum  # the same additive checksum (byte sum mod 256) as firmware 2.x
 
 
 def pack_header(bits: int, **fields: int) -> bytes:
