@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The accuracy numbers of the README's "How good", reproduced (about 40 minutes on
+# The accuracy numbers of the README's "How good", reproduced (about 50 minutes on
 # 2 cores). Every number comes from `gaitcast evaluate` on takes the model never
 # trained on, with the baselines in the same run. Output: JSON files in $OUT.
 #   benchmarks/accuracy_protocols.sh [OUT_DIR]      (run from the project root)
@@ -21,6 +21,9 @@ print(' '.join('$B/' + e['file'] for e in H.load(sys.argv[1]).meta['provenance']
 "$G" train --bvh $(ls "$B"/*.bvh | grep -E '_(active|exhausted|feminine|normal)_') -o "$OUT/style.gcm" --json > "$OUT/style_train.json"
 "$G" evaluate --model "$OUT/style.gcm" --bvh $(ls "$B"/*.bvh | grep -E '_(elderly|masculine)_') --label "$LABEL" --json > "$OUT/b.json"
 "$G" evaluate --model "$OUT/style.gcm" --bvh $(ls "$B"/*.bvh | grep -E '_(elderly|masculine)_') --label "$LABEL" --json --no-baselines --noise high --misalign 10 > "$OUT/b_noise.json"
+# Oracle lookups on the same takes (gaitcast.models.oracle): what knowing part of the true motion gives.
+"$PY" benchmarks/oracle_lookups.py --model default --bvh $(validation models/bundled/default.gcm) --label "$LABEL" --json > "$OUT/oracle_a.json"
+"$PY" benchmarks/oracle_lookups.py --model "$OUT/style.gcm" --bvh $(ls "$B"/*.bvh | grep -E '_(elderly|masculine)_') --label "$LABEL" --json > "$OUT/oracle_b.json"
 # Confidence on behaviours a model never saw, against held-out takes of those it knows.
 for held in _run_ walk-turn; do
     name=${held//[-_]/}

@@ -4,9 +4,8 @@
 
 `gaitcast bench` times one configuration; on a virtual machine whose speed varies
 from day to day its figures cannot say whether a settings change cost anything.
-This times the previous defaults (the model's own K, 8 for the bundled model;
-one emission width for every phase; the regression on every joint) and the
-current ones, alternately, ``rounds``
+This times the defaults of before take continuity (2026-12-15: the next-phase
+mass spread over every take) and the current ones, alternately, ``rounds``
 times each, on the default model tiled ``copies`` times (10: 1.1 million
 training frames), over a real walk's IMU features, one step at a time after a
 warm-up; p50 and p99 per round, microseconds.
@@ -26,7 +25,7 @@ from gaitcast.models.samples import resolve_bvh, resolve_model
 from gaitcast.models.training import TrainConfig, prepare_take
 
 SETTINGS = {
-    "previous (model's K, one width, regression on all joints)": RuntimeConfig(k=0, phase_widths=0.0, regression_joints="all", emission_factor=0.5),
+    "before take continuity (take_continuity = 0)": RuntimeConfig(take_continuity=0.0),
     "current defaults": RuntimeConfig(),
 }
 

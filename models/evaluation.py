@@ -262,19 +262,41 @@ class WindowIndex:
 
     def nearest(self, y: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Indices (F, k) of the k nearest training frames, nearest first, and
-        their distances (F, k), by chunked brute force (BLAS)."""
-        q = windows(y, self.window, self.scale).astype(np.float32)
-        idx = np.empty((len(q), k), dtype=np.int64)
-        dist = np.empty((len(q), k))
-        for a in range(0, len(q), 256):
-            chunk = q[a : a + 256]
-            d2 = self._norms[None, :] - 2.0 * (chunk @ self.keys.T) + np.sum(chunk**2, axis=1)[:, None]
-            part = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < d2.shape[1] else np.tile(np.arange(d2.shape[1]), (len(chunk), 1))
-            pd = np.take_along_axis(d2, part, axis=1)
-            order = np.argsort(pd, axis=1)
-            idx[a : a + len(chunk)] = np.take_along_axis(part, order, axis=1)
-            dist[a : a + len(chunk)] = np.sqrt(np.maximum(np.take_along_axis(pd, order, axis=1), 0.0))
-        return idx, dist
+        their distances (F, k)."""
+        idx, d2 = nearest_rows(self.keys, self._norms, windows(y, self.window, self.scale).astype(np.float32), k)
+        return idx, np.sqrt(np.maximum(d2, 0.0)).astype(np.float64)
+
+
+def nearest_rows(keys: np.ndarray, norms: np.ndarray, queries: np.ndarray, k: int, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` rows of ``keys`` nearest each query (Euclidean), by chunked brute force (BLAS).
+
+    Parameters
+    ----------
+    keys : ndarray, shape (N, E), float32
+    norms : ndarray, shape (N,), float32
+        The keys' squared norms.
+    queries : ndarray, shape (Q, E), float32
+    k : int
+        At most N.
+
+    Returns
+    -------
+    idx : ndarray, shape (Q, k), int64
+        Nearest first.
+    d2 : ndarray, shape (Q, k), float32
+        Their squared distances.
+    """
+    idx = np.empty((len(queries), k), dtype=np.int64)
+    dist = np.empty((len(queries), k), dtype=np.float32)
+    for a in range(0, len(queries), chunk):
+        q = queries[a : a + chunk]
+        d2 = norms[None, :] - 2.0 * (q @ keys.T) + np.sum(q**2, axis=1)[:, None]
+        part = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < d2.shape[1] else np.tile(np.arange(d2.shape[1]), (len(q), 1))
+        pd = np.take_along_axis(d2, part, axis=1)
+        order = np.argsort(pd, axis=1)
+        idx[a : a + len(q)] = np.take_along_axis(part, order, axis=1)
+        dist[a : a + len(q)] = np.take_along_axis(pd, order, axis=1)
+    return idx, dist
 
 
 def windows(y: np.ndarray, w: int, scale: np.ndarray) -> np.ndarray:

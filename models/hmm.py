@@ -17,7 +17,9 @@ Structure:
   goes to the first frame of every segment of the next phase (``segment_next``),
   back to its own segment's start (``segment_self``), or to the first frame of
   every segment of the other behaviours (``segment_exit``: a behaviour change in
-  mid-stride), each split evenly among the targets.
+  mid-stride), each split evenly among the targets. At run time a share of the
+  next-phase mass may stay with the next phase's segments of the same training
+  take (``take_continuity`` of :func:`forward_plan`, a runtime setting).
 - **Joint Gaussian per aligned frame** of a phase (Eq. 1-7): the mean of
   [x; y] over the phase's segments at that registered frame, and the regression
   from y to x: ``gain = S_xy (S_yy + reg)^-1``, shrunk towards zero when a phase
@@ -282,12 +284,12 @@ def _leave_split(model: HierarchicalModel) -> np.ndarray:
     return split / split.sum(axis=1, keepdims=True)
 
 
-def transition_matrix(model: HierarchicalModel) -> scipy.sparse.csr_matrix:
+def transition_matrix(model: HierarchicalModel, take_continuity: float = 0.0) -> scipy.sparse.csr_matrix:
     """The state transition matrix A (S x S, rows sum to one), sparse.
 
     Only for small models (tests, checks): exits connect every segment end to every
     other behaviour's segment starts. :func:`forward_step` applies the same rules
-    in O(S) without it.
+    in O(S) without it (``take_continuity``: see :func:`forward_plan`).
     """
     import scipy.sparse as sp
 
@@ -298,7 +300,10 @@ def transition_matrix(model: HierarchicalModel) -> scipy.sparse.csr_matrix:
     rows, cols, vals = [], [], []
     for g in range(len(starts)):
         first, n = int(starts[g]), int(lengths[g])
-        nxt = starts[phases == a["phase_next"][phases[g]]]
+        in_next = phases == a["phase_next"][phases[g]]
+        nxt = starts[in_next]
+        same_take = starts[in_next & (a["segment_take"] == a["segment_take"][g])]
+        kept = take_continuity if len(same_take) else 0.0
         others = starts[behaviour != behaviour[g]]
         for k in range(n):
             i = first + k
@@ -310,7 +315,7 @@ def transition_matrix(model: HierarchicalModel) -> scipy.sparse.csr_matrix:
                 else:
                     leave += p
             if leave:
-                for dest, share in ((nxt, split[g, 0]), (np.array([first]), split[g, 1]), (others, split[g, 2])):
+                for dest, share in ((nxt, split[g, 0] * (1 - kept)), (same_take, split[g, 0] * kept), (np.array([first]), split[g, 1]), (others, split[g, 2])):
                     moves += [(int(d), leave * share / len(dest)) for d in dest] if share else []
             for j, p in moves:
                 rows.append(i)
@@ -335,6 +340,10 @@ class ForwardPlan:
     segment_start: np.ndarray  # (G,)
     per_phase: np.ndarray  # (P,) segments in each phase
     per_behaviour: np.ndarray  # (B,) segments in each behaviour
+    own_group: np.ndarray  # (G,) the segment's (take, phase) group
+    next_group: np.ndarray  # (G,) the (take, next phase) group its next-phase mass may stay in
+    per_group: np.ndarray  # (N,) segments in each (take, phase) group
+    continuity: np.ndarray  # (G,) share of the next-phase mass that stays in the take (0 where it has no such segment)
 
     def kernel_args(self) -> tuple[np.ndarray, ...]:
         """The arrays :func:`gaitcast.models.kernels.predict` takes, in its order,
@@ -344,16 +353,35 @@ class ForwardPlan:
             i64(self.prev1), i64(self.prev2), i64(self.last), i64(self.last2), np.ascontiguousarray(self.split, dtype=np.float64),
             i64(self.phase_next), i64(self.segment_phase), i64(self.segment_behaviour), i64(self.segment_start),
             i64(self.per_phase), i64(self.per_behaviour),
+            i64(self.own_group), i64(self.next_group), i64(self.per_group), np.ascontiguousarray(self.continuity, dtype=np.float64),
         )
 
 
-def forward_plan(model: HierarchicalModel) -> ForwardPlan:
+def forward_plan(model: HierarchicalModel, take_continuity: float = 0.0) -> ForwardPlan:
+    """The index arrays of the transitions (:func:`forward_step`, the runtime's predict kernel).
+
+    Parameters
+    ----------
+    model : HierarchicalModel
+    take_continuity : float
+        Share, in [0, 1], of a segment's next-phase mass that goes to the next
+        phase's segments of its own training take; the rest goes to every segment
+        of the next phase (the paper's rule, 0). A segment whose take has no
+        segment of the next phase sends all of it to every segment.
+    """
     a = model.arrays
     s = model.num_states
     frame = a["state_frame"]
     idx = np.arange(s)
-    starts, lengths, phases = a["segment_start"].astype(np.int64), a["segment_length"].astype(np.int64), a["segment_phase"]
+    starts, lengths, phases = a["segment_start"].astype(np.int64), a["segment_length"].astype(np.int64), a["segment_phase"].astype(np.int64)
     behaviour = a["phase_behaviour"][phases]
+    # (take, phase) groups, numbered densely: a segment's own, and the one of its
+    # take's next phase (if that take has such segments).
+    takes, n_phases = a["segment_take"].astype(np.int64), len(a["phase_next"])
+    keys, own = np.unique(takes * n_phases + phases, return_inverse=True)
+    wanted = takes * n_phases + a["phase_next"][phases]
+    has = np.isin(wanted, keys)
+    per_group = np.bincount(own, minlength=len(keys))
     return ForwardPlan(
         prev1=np.where(frame >= 1, idx - 1, -1),
         prev2=np.where(frame >= 2, idx - 2, -1),
@@ -366,6 +394,10 @@ def forward_plan(model: HierarchicalModel) -> ForwardPlan:
         segment_start=starts,
         per_phase=np.bincount(phases, minlength=len(a["phase_next"])),
         per_behaviour=np.bincount(behaviour, minlength=int(behaviour.max(initial=-1)) + 1),
+        own_group=own,
+        next_group=np.where(has, np.searchsorted(keys, wanted), own),
+        per_group=per_group,
+        continuity=np.where(has, float(take_continuity), 0.0),
     )
 
 
@@ -382,8 +414,12 @@ def forward_step(model: HierarchicalModel, plan: ForwardPlan, alpha: np.ndarray)
     to_next, to_self, to_exit = (leave[:, None] * plan.split).T
     incoming = to_self.copy()
     # Next phase: each phase's outflow spread over the segments of its next phase.
-    flow = np.bincount(plan.phase_next[plan.segment_phase], weights=to_next, minlength=len(plan.per_phase))
+    # ... a share of it kept among the next phase's segments of the same take.
+    kept = to_next * plan.continuity
+    flow = np.bincount(plan.phase_next[plan.segment_phase], weights=to_next - kept, minlength=len(plan.per_phase))
     incoming += flow[plan.segment_phase] / np.maximum(plan.per_phase[plan.segment_phase], 1)
+    group_flow = np.bincount(plan.next_group, weights=kept, minlength=len(plan.per_group))
+    incoming += group_flow[plan.own_group] / plan.per_group[plan.own_group]
     # Exit: each behaviour's outflow spread over every segment of the other behaviours.
     n = len(plan.segment_start)
     out_b = np.bincount(plan.segment_behaviour, weights=to_exit, minlength=len(plan.per_behaviour))

@@ -7,9 +7,10 @@ allocates. Each has a pure-numpy reference in :mod:`gaitcast.models.hmm` or belo
 (``*_reference``) that the tests compare it with on random models.
 
 - :func:`predict`: the transitions applied to the filtered mass, ``A^T alpha``, in
-  O(S) (the rules of :func:`gaitcast.models.hmm.forward_step`), plus the recovery
-  floor: a share ``floor`` of the mass (in all) spread evenly over the segment
-  starts, so a filter that lost track can always re-enter.
+  O(S) (the rules of :func:`gaitcast.models.hmm.forward_step`, take continuity
+  included), plus the recovery floor: a share ``floor`` of the mass (in all)
+  spread evenly over the segment starts, so a filter that lost track can always
+  re-enter.
 - :func:`update`: template emissions (Eq. 8-9; widths per aligned frame), multiplication and scaling (Eq. 14);
   states whose predicted mass is below ``beam`` times the largest are pruned
   (their emission is not computed and their mass is zero).
@@ -40,6 +41,10 @@ def predict(
     segment_start: np.ndarray,
     per_phase: np.ndarray,
     per_behaviour: np.ndarray,
+    own_group: np.ndarray,
+    next_group: np.ndarray,
+    per_group: np.ndarray,
+    continuity: np.ndarray,
     frame_self: float,
     frame_next: float,
     frame_skip: float,
@@ -47,6 +52,7 @@ def predict(
     out: np.ndarray,
     phase_flow: np.ndarray,
     behaviour_flow: np.ndarray,
+    group_flow: np.ndarray,
 ) -> None:
     """``out = (1 - floor) A^T alpha + floor / G`` at every segment start.
 
@@ -63,9 +69,14 @@ def predict(
     phase_next : (P,), segment_phase, segment_behaviour, segment_start : (G,)
     per_phase : (P,), per_behaviour : (B,)
         Segments per phase and per behaviour.
+    own_group, next_group : (G,) int64, per_group : (N,) int64
+        Each segment's (take, phase) group, the group its kept next-phase mass
+        goes to, and the segments per group.
+    continuity : (G,) float64
+        Share of the next-phase mass kept in the segment's own take.
     out : (S,) float64
         Written.
-    phase_flow : (P,), behaviour_flow : (B,) float64
+    phase_flow : (P,), behaviour_flow : (B,), group_flow : (N,) float64
         Scratch.
     """
     s = alpha.shape[0]
@@ -81,11 +92,15 @@ def predict(
         out[i] = v
     phase_flow[:] = 0.0
     behaviour_flow[:] = 0.0
+    group_flow[:] = 0.0
     for g in range(g_count):
         leave = (frame_next + frame_skip) * alpha[last[g]]
         if last2[g] >= 0:
             leave += frame_skip * alpha[last2[g]]
-        phase_flow[phase_next[segment_phase[g]]] += leave * split[g, 0]
+        to_next = leave * split[g, 0]
+        kept = to_next * continuity[g]
+        phase_flow[phase_next[segment_phase[g]]] += to_next - kept
+        group_flow[next_group[g]] += kept
         out[segment_start[g]] += leave * split[g, 1]
         behaviour_flow[segment_behaviour[g]] += leave * split[g, 2]
     total = 0.0
@@ -94,7 +109,7 @@ def predict(
         total += behaviour_flow[b]
     for g in range(g_count):
         ph = segment_phase[g]
-        out[segment_start[g]] += phase_flow[ph] / max(per_phase[ph], 1) + total - behaviour_flow[segment_behaviour[g]]
+        out[segment_start[g]] += phase_flow[ph] / max(per_phase[ph], 1) + group_flow[own_group[g]] / per_group[own_group[g]] + total - behaviour_flow[segment_behaviour[g]]
     if floor > 0.0:
         keep = 1.0 - floor
         for i in range(s):

@@ -297,6 +297,12 @@ class RuntimeConfig:
         The smallest width, as an angle, of the gravity-direction emissions: how
         far a strapped-on sensor may sit off the training mount before the
         templates stop matching (their spread in training is about one degree).
+    take_continuity : float
+        Share of a segment's next-phase mass that stays with the next phase's
+        segments of its own training take (:func:`gaitcast.models.hmm.forward_plan`);
+        the rest goes to every segment of the next phase, the paper's rule (0).
+        The belief then remembers whose gait it is following across strides,
+        not only the phase.
 
     """
 
@@ -317,6 +323,7 @@ class RuntimeConfig:
     phase_widths: float = 0.5
     weight_power: float = 0.5
     mount_tolerance_deg: float = 6.0
+    take_continuity: float = 0.95
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -329,11 +336,13 @@ class RuntimeConfig:
             raise ValueError(f"regression_joints {self.regression_joints!r}: one of {', '.join(REGRESSION_JOINTS)}")
         if not 0.0 <= self.phase_widths <= 1.0:
             raise ValueError("phase_widths must be in [0, 1]")
+        if not 0.0 <= self.take_continuity <= 1.0:
+            raise ValueError("take_continuity must be in [0, 1]")
         if self.emission_factor is not None and not self.emission_factor > 0:
             raise ValueError("emission_factor must be positive")
 
 
-RECORDED_BEFORE = {"phase_widths": 0.0, "regression_joints": "all", "k": 0}
+RECORDED_BEFORE = {"phase_widths": 0.0, "regression_joints": "all", "k": 0, "take_continuity": 0.0}
 """What a runtime setting an older recording's header lacks did then (before it
 existed, or before its default changed from "the model's"), so that a replay
 reproduces the live run."""
@@ -400,7 +409,7 @@ class Reconstructor:
         self.model = model
         self.config = config
         a = model.arrays
-        plan = forward_plan(model)
+        plan = forward_plan(model, config.take_continuity)
         i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
         self._plan = plan.kernel_args()
         t = model.transitions
@@ -443,6 +452,7 @@ class Reconstructor:
         self._z = np.empty(s)
         self._phase_flow = np.empty(p)
         self._behaviour_flow = np.empty(len(plan.per_behaviour))
+        self._group_flow = np.empty(len(plan.per_group))
         self._segment_mass = np.empty(g)
         self._segment_best = np.empty(g, dtype=np.int64)
         self._top = np.zeros(self.k, dtype=np.int64)
@@ -631,7 +641,7 @@ class Reconstructor:
             self._pred[:] = 1.0 / len(self._pred)
         else:
             floor = cfg.floor if cfg.variant == "online" else 0.0
-            kernels.predict(alpha, *self._plan, *self._frame_moves, floor, self._pred, self._phase_flow, self._behaviour_flow)
+            kernels.predict(alpha, *self._plan, *self._frame_moves, floor, self._pred, self._phase_flow, self._behaviour_flow, self._group_flow)
         if not informative:
             alpha[:] = self._pred
             return 0.0, 0.0, 0.0

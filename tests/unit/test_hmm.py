@@ -66,14 +66,50 @@ def test_the_same_takes_give_the_same_model_wherever_they_live(fixtures, tmp_pat
         np.testing.assert_array_equal(models[0].arrays[name], models[1].arrays[name], err_msg=name)
 
 
+def split_takes(model):
+    """The model with each take split in two (alternate segments): the small
+    model's two takes are one per behaviour, so a take's next phase has no
+    segments of other takes to tell take continuity apart."""
+    take = model.arrays["segment_take"]
+    return dataclasses.replace(model, arrays=dict(model.arrays, segment_take=(take * 2 + np.arange(len(take)) % 2).astype(np.int32)))
+
+
+@pytest.mark.parametrize("continuity", [0.0, 0.8, 1.0])
 @pytest.mark.parametrize("transitions", [Transitions(), Transitions(0.2, 0.7, 0.1, 0.9, 0.05, 0.05), Transitions(0.5, 0.5, 0.0, 1.0, 0.0, 0.0)])
-def test_transition_rows_sum_to_one_and_the_fast_step_equals_the_matrix(small_model, transitions):
-    model, _ = small_model
-    model = dataclasses.replace(model, transitions=transitions)
-    A = transition_matrix(model)
+def test_transition_rows_sum_to_one_and_the_fast_step_equals_the_matrix(small_model, transitions, continuity):
+    model = dataclasses.replace(split_takes(small_model[0]), transitions=transitions)
+    A = transition_matrix(model, continuity)
     np.testing.assert_allclose(np.asarray(A.sum(axis=1)).ravel(), 1.0, atol=1e-12)
     alpha = np.random.default_rng(3).random(model.num_states)
-    np.testing.assert_allclose(forward_step(model, forward_plan(model), alpha), A.T @ alpha, atol=1e-12)
+    np.testing.assert_allclose(forward_step(model, forward_plan(model, continuity), alpha), A.T @ alpha, atol=1e-12)
+
+
+def test_take_continuity_keeps_the_next_phase_mass_in_the_take(small_model):
+    """With continuity 1 and no exits, the mass leaving a segment's last frame
+    arrives only at the next phase's segments of the same take (where the take
+    has one); with 0 it is spread over the next phase's segments of every take."""
+    model = dataclasses.replace(split_takes(small_model[0]), transitions=Transitions(0.0, 1.0, 0.0, 1.0, 0.0, 0.0))
+    a = model.arrays
+    takes, phases, starts = a["segment_take"], a["segment_phase"], a["segment_start"]
+    checked = {"kept": 0, "none in the take": 0}
+    for g in range(len(starts)):
+        nxt = phases == a["phase_next"][phases[g]]
+        same = nxt & (takes == takes[g])
+        if same.sum() == nxt.sum() > 0:
+            continue  # every next-phase segment is the take's own: nothing to tell apart
+        alpha = np.zeros(model.num_states)
+        alpha[starts[g] + a["segment_length"][g] - 1] = 1.0
+        kept = forward_step(model, forward_plan(model, 1.0), alpha)
+        spread = forward_step(model, forward_plan(model, 0.0), alpha)
+        np.testing.assert_allclose(spread[starts[nxt]], 1.0 / nxt.sum())
+        if same.any():
+            np.testing.assert_allclose(kept[starts[same]], 1.0 / same.sum())
+            assert kept.sum() == pytest.approx(1.0) and kept[starts[nxt & ~same]].sum() == 0.0
+            checked["kept"] += 1
+        else:  # the take has no segment of the next phase: spread as without continuity
+            np.testing.assert_allclose(kept, spread, atol=1e-15)
+            checked["none in the take"] += 1
+    assert min(checked.values()) >= 1, checked
 
 
 def test_forward_log_likelihood_equals_the_direct_recursion(small_model):

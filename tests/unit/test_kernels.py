@@ -62,16 +62,22 @@ def random_model(seed: int, d: int = 4, x_dim: int = 9) -> HierarchicalModel:
     return model
 
 
-def plan_arrays(model):
-    plan = forward_plan(model)
+def plan_arrays(model, continuity=0.0):
+    plan = forward_plan(model, continuity)
     return plan, plan.kernel_args()
+
+
+def scratch(plan):
+    """The predict kernel's scratch buffers for ``plan``."""
+    return np.empty(len(plan.per_phase)), np.empty(len(plan.per_behaviour)), np.empty(len(plan.per_group))
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("floor", [0.0, 0.01])
-def test_predict_equals_the_numpy_step(seed, floor):
+@pytest.mark.parametrize("continuity", [0.0, 0.7, 1.0])
+def test_predict_equals_the_numpy_step(seed, floor, continuity):
     model = random_model(seed)
-    plan, arrays = plan_arrays(model)
+    plan, arrays = plan_arrays(model, continuity)
     rng = np.random.default_rng(100 + seed)
     alpha = rng.dirichlet(np.ones(model.num_states))
     expected = forward_step(model, plan, alpha)
@@ -81,7 +87,7 @@ def test_predict_equals_the_numpy_step(seed, floor):
         np.add.at(expected, plan.segment_start, floor / g)
     out = np.empty(model.num_states)
     t = model.transitions
-    kernels.predict(alpha, *arrays, t.frame_self, t.frame_next, t.frame_skip, floor, out, np.empty(len(plan.per_phase)), np.empty(len(plan.per_behaviour)))
+    kernels.predict(alpha, *arrays, t.frame_self, t.frame_next, t.frame_skip, floor, out, *scratch(plan))
     np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-15, err_msg=f"seed {seed}")
     assert out.sum() == pytest.approx(1.0, abs=1e-12)
 
@@ -181,7 +187,7 @@ def test_known_answer_two_state_forward():
     total = 0.0
     for i, y in enumerate(ys):
         if i:
-            kernels.predict(al, *arrs, t.frame_self, t.frame_next, t.frame_skip, 0.0, pred, np.empty(1), np.empty(1))
+            kernels.predict(al, *arrs, t.frame_self, t.frame_next, t.frame_skip, 0.0, pred, *scratch(plan))
         else:
             pred[:] = 0.5
         log_c, emin, _ = kernels.update(pred, model.arrays["state_y"].astype(np.float32), np.array([y]), inv, row, log_det, 0.0, np.empty(2), al)

@@ -155,7 +155,10 @@ def test_a_walk_to_run_change_mid_stride_is_followed_within_half_a_second(defaul
         for p, b in zip(post, phase_beh):
             mass[b] = mass.get(b, 0.0) + p
         leading.append(max(mass, key=mass.get))
-    assert leading[cut - 5 : cut].count("walk") >= 4  # walking before the cut
+    # Walking before the cut, straight or turning: to a shin sensor a gentle turn
+    # is much like a straight stride, and with take continuity the belief may stay
+    # with one turning take's strides (README, "Reconstruction at runtime").
+    assert sum(b in ("walk", "turn-left", "turn-right") for b in leading[cut - 5 : cut]) >= 4
     first_run = next(t for t in range(cut, len(y)) if leading[t] == "run")
     assert first_run - cut <= 15, f"run recognised {first_run - cut} frames after the change"
     # The fixture's complete running cycles end at its last run segment; after it the take slows.
@@ -167,8 +170,10 @@ def test_a_walk_to_run_change_mid_stride_is_followed_within_half_a_second(defaul
 @pytest.mark.parametrize("config", [RuntimeConfig(), RuntimeConfig(foot_cleanup=True, blend_half_life=0.1), RuntimeConfig(variant="window", window=5)], ids=["online", "cleanup-blend", "window"])
 def test_a_step_allocates_no_arrays(default_model, walk_and_run, config):
     """The peak of everything allocated during 100 steps, above what was live
-    before: a Pose object and a few floats each step (about 1.4 kB), no array
-    buffers (the smallest, the K candidates' poses, is 6 kB)."""
+    before: a Pose object and a few floats each step (measured 1.9 kB online,
+    2.1 kB for the window variant, whose 15 filter steps per frame each pass the
+    predict kernel 24 arguments), no array buffers (the smallest per-step one a
+    mistake could copy, the K candidates' IMU features, is 2.3 kB; their poses 26 kB)."""
     # No garbage collection from the warm-up to the end of the measurement: a full
     # collection empties CPython's free lists, and the small objects a step then
     # makes come from malloc and count (a collection triggered by earlier tests'
@@ -190,7 +195,7 @@ def test_a_step_allocates_no_arrays(default_model, walk_and_run, config):
     finally:
         tracemalloc.stop()
         gc.enable()
-    assert peak - base < 2048, f"{peak - base} bytes allocated at the peak of a step"
+    assert peak - base < 2304, f"{peak - base} bytes allocated at the peak of a step"
 
 
 def test_evaluate_reports_model_and_baselines_on_the_same_frames(small_model, fixtures, tmp_path, capsys):
@@ -279,3 +284,18 @@ def test_chi2_survival_matches_scipy(dof):
 
     x = np.linspace(0.0, 40.0 * dof, 2001)
     assert np.abs(chi2_survival(x, dof) - chi2.sf(x, dof)).max() < 1e-12
+
+
+def test_take_continuity_reaches_the_forward_pass(default_model, walk_and_run):
+    """The setting reaches the plan and changes which segments carry the mass,
+    so the pose (the bundled model has many takes per phase)."""
+    walk = walk_and_run[0].y[:60]
+    poses = {}
+    for c in (0.0, 0.95):
+        rec = Reconstructor(default_model, RuntimeConfig(take_continuity=c))
+        for y in walk:
+            poses[c] = rec.step(y).rotations.copy()
+        assert rec._plan[-1].max() == pytest.approx(c)  # the plan's continuity per segment
+    assert np.abs(poses[0.0] - poses[0.95]).max() > 1e-3
+    with pytest.raises(ValueError, match="take_continuity"):
+        RuntimeConfig(take_continuity=1.5)
