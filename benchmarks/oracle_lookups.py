@@ -20,16 +20,7 @@ import os
 from gaitcast.models import evaluation as ev
 from gaitcast.models.hmm import HierarchicalModel
 from gaitcast.models.oracle import KNOWLEDGE, oracle_lookups
-from gaitcast.models.progress import progress
 from gaitcast.models.samples import resolve_model
-
-
-def prepare(model: HierarchicalModel, paths: list[str], label: str, desc: str, show: bool) -> list[ev.TakeData]:
-    """The takes' true motion at 30 Hz (the synthesised sensor is not used: no noise)."""
-    return [
-        ev.prepare(model, f, label=ev.label_of(f, label), frame_time=None, noise="none", misalign=0.0, seed=i)
-        for i, f in enumerate(progress(paths, desc=desc, unit="take", enabled=show))
-    ]
 
 
 def main() -> None:
@@ -43,8 +34,9 @@ def main() -> None:
     model = HierarchicalModel.load(resolve_model(args.model))
     dirs = args.train_dir or sorted({os.path.dirname(os.path.abspath(f)) for f in args.bvh})
     show = not args.json
-    train = prepare(model, ev.find_training_files(model, dirs, "train_files"), args.label, "database", show)
-    takes = prepare(model, args.bvh, args.label, "evaluated takes", show)
+    config = ev.EvalConfig(label=args.label)  # only the true motion is used: no sensor noise
+    train = ev.prepare_takes(model, ev.find_training_files(model, dirs, "train_files"), config, "database", 0, "none", 0.0, show)
+    takes = ev.prepare_takes(model, args.bvh, config, "evaluated takes", 0, "none", 0.0, show)
     report = {"model": args.model, "frames": sum(len(t.y) for t in takes), "database_frames": sum(len(t.y) for t in train), "oracles": oracle_lookups(model, train, takes)}
     if args.json:
         print(json.dumps(report, indent=1))

@@ -198,10 +198,7 @@ def score(take: TakeData, pred: Prediction, groups: dict[str, np.ndarray], hips:
     rel_p = pos_g[:, body] - pos_g[:, hips : hips + 1]
     rel_t = take.truth_pos[:, body] - take.truth_pos[:, hips : hips + 1]
     err = np.linalg.norm(rel_p - rel_t, axis=2)  # (F, Jb) metres
-    up = np.array([0.0, 1.0, 0.0])
-    unturn_p = quat.from_axis_angle(up, -pred.heading)[:, None]
-    unturn_t = quat.from_axis_angle(up, -take.heading)[:, None]
-    err_h = np.linalg.norm(quat.rotate(unturn_p, rel_p) - quat.rotate(unturn_t, rel_t), axis=2)
+    err_h = np.linalg.norm(quat.turn_about_up(rel_p, -pred.heading) - quat.turn_about_up(rel_t, -take.heading), axis=2)
     dot = np.abs(np.sum(rot_g[:, joints] * take.truth_rot[:, joints], axis=2)).clip(0.0, 1.0)
     angle = np.degrees(2 * np.arccos(dot))
     n = len(err)
@@ -356,7 +353,8 @@ class EvalConfig:
     train_dirs: list = field(default_factory=list)
 
 
-def _prepare_all(model: HierarchicalModel, paths: list[str], config: EvalConfig, desc: str, seed0: int, noise: str, misalign: float, show: bool) -> list[TakeData]:
+def prepare_takes(model: HierarchicalModel, paths: list[str], config: EvalConfig, desc: str, seed0: int, noise: str, misalign: float, show: bool) -> list[TakeData]:
+    """:func:`prepare` for each of ``paths`` (take i seeded ``seed0 + i``), with a progress bar if ``show``."""
     return [
         prepare(model, p, label=label_of(p, config.label), frame_time=config.frame_time, noise=noise, misalign=misalign, seed=seed0 + i)
         for i, p in enumerate(progress(paths, desc=desc, unit="take", enabled=show))
@@ -391,7 +389,7 @@ def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = Ev
     hips = model.joint_index("hips")
     columns = PoseColumns.of(model)
     n_rot = columns.root_delta
-    takes = _prepare_all(model, paths, config, "preparing takes", 10_000, config.noise, config.misalign, show_progress)
+    takes = prepare_takes(model, paths, config, "preparing takes", 10_000, config.noise, config.misalign, show_progress)
     parts, predictions = [], {}
     rec = Reconstructor(model, config.runtime)  # built once: reset per take
     for take in progress(takes, desc="reconstructing", unit="take", enabled=show_progress):
@@ -407,8 +405,8 @@ def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = Ev
         if not train_paths or not val_paths:
             raise ModelError("the model records no training or validation takes: the baselines cannot be built (--no-baselines)")
         trained = TrainConfig.of_model(model)  # the database as training saw it: noise level, mount variety
-        train = _prepare_all(model, train_paths, config, "baseline database", 0, trained.noise, trained.misalign_deg, show_progress)
-        val = _prepare_all(model, val_paths, config, "baseline validation", 20_000, trained.noise, trained.misalign_deg, show_progress)
+        train = prepare_takes(model, train_paths, config, "baseline database", 0, trained.noise, trained.misalign_deg, show_progress)
+        val = prepare_takes(model, val_paths, config, "baseline validation", 20_000, trained.noise, trained.misalign_deg, show_progress)
         scale = model.arrays["emission_sigma"].astype(np.float64)
         chosen = _choose_baselines(train, val, groups, hips, columns, scale, config.runtime)
         mean_x = mean_features(train, n_rot)

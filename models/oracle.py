@@ -47,8 +47,7 @@ def heading_free_positions(take: TakeData, body: np.ndarray, hips: int) -> np.nd
     """The take's joint positions relative to the hips in each frame's heading
     frame, (F, len(body), 3) metres, float32."""
     rel = take.truth_pos[:, body] - take.truth_pos[:, hips : hips + 1]
-    unturn = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), -take.heading)[:, None]
-    return quat.rotate(unturn, rel).astype(np.float32)
+    return quat.turn_about_up(rel, -take.heading).astype(np.float32)
 
 
 def trajectory_keys(rel: np.ndarray, columns: list[int], lags: tuple[int, ...]) -> np.ndarray:

@@ -154,6 +154,14 @@ def from_axis_angle(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
     return np.concatenate((np.cos(half), np.sin(half) * axis), axis=-1)
 
 
+def turn_about_up(v: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
+    """Vectors ``v (F, ..., 3)`` turned about +Y (up), each frame's by its own
+    ``angle_rad (F,)`` (positive: to the left); ``-heading`` gives them in each
+    frame's heading frame."""
+    q = from_axis_angle(np.array([0.0, 1.0, 0.0]), angle_rad)
+    return rotate(q.reshape(q.shape[:1] + (1,) * (np.ndim(v) - 2) + (4,)), v)
+
+
 def log(q: np.ndarray) -> np.ndarray:
     """Rotation vectors (axis * angle, radians), shape ``(..., 3)``, of unit quaternions.
 

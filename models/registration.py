@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from gaitcast.models import quat
-from gaitcast.models.features import UP
 
 
 def dtw(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
@@ -99,8 +98,7 @@ def heading_free_positions(global_positions: np.ndarray, hips: int, heading: np.
     """
     ground = global_positions[:, hips : hips + 1] * np.array([1.0, 0.0, 1.0])
     relative = global_positions - ground
-    unturn = quat.from_axis_angle(UP, -heading)
-    return quat.rotate(unturn[:, None, :], relative)
+    return quat.turn_about_up(relative, -heading)
 
 
 @dataclass

@@ -58,3 +58,11 @@ def test_slerp_halfway_and_shortest_path():
 def test_yaw_of_heading_rotation():
     q = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), np.array([0.3, -2.0]))
     np.testing.assert_allclose(quat.yaw(q), [0.3, -2.0], atol=1e-12)
+
+
+def test_turn_about_up_turns_each_frame_by_its_own_angle():
+    angles = np.array([0.0, np.pi / 2, -np.pi / 2])
+    v = np.tile(np.array([0.0, 0.5, 1.0]), (3, 2, 1))  # (F, J, 3): forward (+Z) and up
+    got = quat.turn_about_up(v, angles)
+    np.testing.assert_allclose(got[:, 0], [[0.0, 0.5, 1.0], [1.0, 0.5, 0.0], [-1.0, 0.5, 0.0]], atol=1e-12)  # +90 deg: +Z -> +X (to the left)
+    np.testing.assert_allclose(quat.turn_about_up(v[:, 0], angles), got[:, 0], atol=1e-12)  # (F, 3) as well
