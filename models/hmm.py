@@ -271,16 +271,40 @@ def conditional_gaussian(x: np.ndarray, y: np.ndarray, reg: float = 1e-3, shrink
     return mu_x, mu_y, gain, cond_var
 
 
-def _leave_split(model: HierarchicalModel) -> np.ndarray:
-    """Per segment: the share of leaving mass sent (next phase, own start, exit),
-    renormalised over the targets that exist. Shape (G, 3)."""
+def _take_groups(model: HierarchicalModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(take, phase) groups of segments, numbered densely.
+
+    Returns
+    -------
+    own : (G,) int64
+        Each segment's group.
+    next_group : (G,) int64
+        The group of its take's next phase, or -1 where its take has no segment of it.
+    per_group : (N,) int64
+        Segments per group.
+    """
+    a = model.arrays
+    takes, phases, n_phases = a["segment_take"].astype(np.int64), a["segment_phase"].astype(np.int64), len(a["phase_next"])
+    keys, own = np.unique(takes * n_phases + phases, return_inverse=True)
+    wanted = takes * n_phases + a["phase_next"][phases]
+    next_group = np.where(np.isin(wanted, keys), np.searchsorted(keys, wanted), -1)
+    return own, next_group, np.bincount(own, minlength=len(keys))
+
+
+def _leave_split(model: HierarchicalModel, take_continuity: float = 0.0, next_group: np.ndarray | None = None) -> np.ndarray:
+    """Per segment: the share of leaving mass sent (next phase, next phase within
+    its own take, own start, exit), renormalised over the targets that exist.
+    Shape (G, 4). ``next_group``: :func:`_take_groups`'s, if already computed."""
     a, t = model.arrays, model.transitions
     phases = a["segment_phase"]
     behaviour = a["phase_behaviour"][phases]
     counts_per_phase = np.bincount(phases, minlength=len(a["phase_next"]))
     has_next = counts_per_phase[a["phase_next"][phases]] > 0
     has_other = np.array([np.any(behaviour != b) for b in behaviour]) if len(behaviour) else np.zeros(0, bool)
-    split = np.stack((np.where(has_next, t.segment_next, 0.0), np.full(len(phases), t.segment_self), np.where(has_other, t.segment_exit, 0.0)), axis=1)
+    next_group = _take_groups(model)[1] if next_group is None else next_group
+    to_next = np.where(has_next, t.segment_next, 0.0)
+    kept = np.where(next_group >= 0, float(take_continuity), 0.0)
+    split = np.stack((to_next * (1.0 - kept), to_next * kept, np.full(len(phases), t.segment_self), np.where(has_other, t.segment_exit, 0.0)), axis=1)
     return split / split.sum(axis=1, keepdims=True)
 
 
@@ -296,14 +320,13 @@ def transition_matrix(model: HierarchicalModel, take_continuity: float = 0.0) ->
     a, t = model.arrays, model.transitions
     starts, lengths, phases = a["segment_start"], a["segment_length"], a["segment_phase"]
     behaviour = a["phase_behaviour"][phases]
-    split = _leave_split(model)
+    split = _leave_split(model, take_continuity)
     rows, cols, vals = [], [], []
     for g in range(len(starts)):
         first, n = int(starts[g]), int(lengths[g])
         in_next = phases == a["phase_next"][phases[g]]
         nxt = starts[in_next]
         same_take = starts[in_next & (a["segment_take"] == a["segment_take"][g])]
-        kept = take_continuity if len(same_take) else 0.0
         others = starts[behaviour != behaviour[g]]
         for k in range(n):
             i = first + k
@@ -315,7 +338,7 @@ def transition_matrix(model: HierarchicalModel, take_continuity: float = 0.0) ->
                 else:
                     leave += p
             if leave:
-                for dest, share in ((nxt, split[g, 0] * (1 - kept)), (same_take, split[g, 0] * kept), (np.array([first]), split[g, 1]), (others, split[g, 2])):
+                for dest, share in ((nxt, split[g, 0]), (same_take, split[g, 1]), (np.array([first]), split[g, 2]), (others, split[g, 3])):
                     moves += [(int(d), leave * share / len(dest)) for d in dest] if share else []
             for j, p in moves:
                 rows.append(i)
@@ -333,7 +356,7 @@ class ForwardPlan:
     prev2: np.ndarray  # (S,) state i-2 in the same segment, or -1
     last: np.ndarray  # (G,) last state of each segment
     last2: np.ndarray  # (G,) the one before it, or -1 for one-frame segments
-    split: np.ndarray  # (G, 3) next / self / exit shares
+    split: np.ndarray  # (G, 4) next phase / next phase within the take / self / exit shares
     phase_next: np.ndarray  # (P,)
     segment_phase: np.ndarray  # (G,)
     segment_behaviour: np.ndarray  # (G,)
@@ -341,9 +364,8 @@ class ForwardPlan:
     per_phase: np.ndarray  # (P,) segments in each phase
     per_behaviour: np.ndarray  # (B,) segments in each behaviour
     own_group: np.ndarray  # (G,) the segment's (take, phase) group
-    next_group: np.ndarray  # (G,) the (take, next phase) group its next-phase mass may stay in
+    next_group: np.ndarray  # (G,) the (take, next phase) group its within-take share goes to (its own where it has none)
     per_group: np.ndarray  # (N,) segments in each (take, phase) group
-    continuity: np.ndarray  # (G,) share of the next-phase mass that stays in the take (0 where it has no such segment)
 
     def kernel_args(self) -> tuple[np.ndarray, ...]:
         """The arrays :func:`gaitcast.models.kernels.predict` takes, in its order,
@@ -353,7 +375,7 @@ class ForwardPlan:
             i64(self.prev1), i64(self.prev2), i64(self.last), i64(self.last2), np.ascontiguousarray(self.split, dtype=np.float64),
             i64(self.phase_next), i64(self.segment_phase), i64(self.segment_behaviour), i64(self.segment_start),
             i64(self.per_phase), i64(self.per_behaviour),
-            i64(self.own_group), i64(self.next_group), i64(self.per_group), np.ascontiguousarray(self.continuity, dtype=np.float64),
+            i64(self.own_group), i64(self.next_group), i64(self.per_group),
         )
 
 
@@ -375,19 +397,13 @@ def forward_plan(model: HierarchicalModel, take_continuity: float = 0.0) -> Forw
     idx = np.arange(s)
     starts, lengths, phases = a["segment_start"].astype(np.int64), a["segment_length"].astype(np.int64), a["segment_phase"].astype(np.int64)
     behaviour = a["phase_behaviour"][phases]
-    # (take, phase) groups, numbered densely: a segment's own, and the one of its
-    # take's next phase (if that take has such segments).
-    takes, n_phases = a["segment_take"].astype(np.int64), len(a["phase_next"])
-    keys, own = np.unique(takes * n_phases + phases, return_inverse=True)
-    wanted = takes * n_phases + a["phase_next"][phases]
-    has = np.isin(wanted, keys)
-    per_group = np.bincount(own, minlength=len(keys))
+    own, next_group, per_group = _take_groups(model)
     return ForwardPlan(
         prev1=np.where(frame >= 1, idx - 1, -1),
         prev2=np.where(frame >= 2, idx - 2, -1),
         last=starts + lengths - 1,
         last2=np.where(lengths >= 2, starts + lengths - 2, -1),
-        split=_leave_split(model),
+        split=_leave_split(model, take_continuity, next_group),
         phase_next=a["phase_next"],
         segment_phase=phases,
         segment_behaviour=behaviour,
@@ -395,9 +411,8 @@ def forward_plan(model: HierarchicalModel, take_continuity: float = 0.0) -> Forw
         per_phase=np.bincount(phases, minlength=len(a["phase_next"])),
         per_behaviour=np.bincount(behaviour, minlength=int(behaviour.max(initial=-1)) + 1),
         own_group=own,
-        next_group=np.where(has, np.searchsorted(keys, wanted), own),
+        next_group=np.where(next_group >= 0, next_group, own),
         per_group=per_group,
-        continuity=np.where(has, float(take_continuity), 0.0),
     )
 
 
@@ -411,14 +426,13 @@ def forward_step(model: HierarchicalModel, plan: ForwardPlan, alpha: np.ndarray)
     # Mass leaving each segment: next from the last frame, skip from the last two.
     before_last = np.where(plan.last2 >= 0, alpha[np.maximum(plan.last2, 0)], 0.0)
     leave = (t.frame_next + t.frame_skip) * alpha[plan.last] + t.frame_skip * before_last
-    to_next, to_self, to_exit = (leave[:, None] * plan.split).T
+    to_next, to_take, to_self, to_exit = (leave[:, None] * plan.split).T
     incoming = to_self.copy()
-    # Next phase: each phase's outflow spread over the segments of its next phase.
-    # ... a share of it kept among the next phase's segments of the same take.
-    kept = to_next * plan.continuity
-    flow = np.bincount(plan.phase_next[plan.segment_phase], weights=to_next - kept, minlength=len(plan.per_phase))
+    # Next phase: each phase's outflow spread over the segments of its next phase,
+    # and the within-take share over the next phase's segments of the same take.
+    flow = np.bincount(plan.phase_next[plan.segment_phase], weights=to_next, minlength=len(plan.per_phase))
     incoming += flow[plan.segment_phase] / np.maximum(plan.per_phase[plan.segment_phase], 1)
-    group_flow = np.bincount(plan.next_group, weights=kept, minlength=len(plan.per_group))
+    group_flow = np.bincount(plan.next_group, weights=to_take, minlength=len(plan.per_group))
     incoming += group_flow[plan.own_group] / plan.per_group[plan.own_group]
     # Exit: each behaviour's outflow spread over every segment of the other behaviours.
     n = len(plan.segment_start)

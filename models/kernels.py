@@ -44,7 +44,6 @@ def predict(
     own_group: np.ndarray,
     next_group: np.ndarray,
     per_group: np.ndarray,
-    continuity: np.ndarray,
     frame_self: float,
     frame_next: float,
     frame_skip: float,
@@ -64,16 +63,15 @@ def predict(
         The state one and two frames earlier in the same segment, or -1.
     last, last2 : (G,) int64
         Each segment's last state and the one before it (-1 if none).
-    split : (G, 3) float64
-        Shares of a segment's leaving mass: next phase, own start, exit.
+    split : (G, 4) float64
+        Shares of a segment's leaving mass: next phase, next phase within its
+        own take (take continuity), own start, exit.
     phase_next : (P,), segment_phase, segment_behaviour, segment_start : (G,)
     per_phase : (P,), per_behaviour : (B,)
         Segments per phase and per behaviour.
     own_group, next_group : (G,) int64, per_group : (N,) int64
-        Each segment's (take, phase) group, the group its kept next-phase mass
-        goes to, and the segments per group.
-    continuity : (G,) float64
-        Share of the next-phase mass kept in the segment's own take.
+        Each segment's (take, phase) group, the group its within-take share
+        (``split[:, 1]``) goes to, and the segments per group.
     out : (S,) float64
         Written.
     phase_flow : (P,), behaviour_flow : (B,), group_flow : (N,) float64
@@ -97,12 +95,10 @@ def predict(
         leave = (frame_next + frame_skip) * alpha[last[g]]
         if last2[g] >= 0:
             leave += frame_skip * alpha[last2[g]]
-        to_next = leave * split[g, 0]
-        kept = to_next * continuity[g]
-        phase_flow[phase_next[segment_phase[g]]] += to_next - kept
-        group_flow[next_group[g]] += kept
-        out[segment_start[g]] += leave * split[g, 1]
-        behaviour_flow[segment_behaviour[g]] += leave * split[g, 2]
+        phase_flow[phase_next[segment_phase[g]]] += leave * split[g, 0]
+        group_flow[next_group[g]] += leave * split[g, 1]
+        out[segment_start[g]] += leave * split[g, 2]
+        behaviour_flow[segment_behaviour[g]] += leave * split[g, 3]
     total = 0.0
     for b in range(behaviour_flow.shape[0]):
         behaviour_flow[b] = behaviour_flow[b] / max(g_count - per_behaviour[b], 1)

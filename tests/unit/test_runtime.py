@@ -170,9 +170,9 @@ def test_a_walk_to_run_change_mid_stride_is_followed_within_half_a_second(defaul
 @pytest.mark.parametrize("config", [RuntimeConfig(), RuntimeConfig(foot_cleanup=True, blend_half_life=0.1), RuntimeConfig(variant="window", window=5)], ids=["online", "cleanup-blend", "window"])
 def test_a_step_allocates_no_arrays(default_model, walk_and_run, config):
     """The peak of everything allocated during 100 steps, above what was live
-    before: a Pose object and a few floats each step (measured 1.9 kB online,
-    2.1 kB for the window variant, whose 15 filter steps per frame each pass the
-    predict kernel 24 arguments), no array buffers (the smallest per-step one a
+    before: a Pose object and a few floats each step, and numba's dispatch of
+    each kernel call (about 64 bytes per argument: measured 1.8 kB online, 2.0
+    kB for the window variant), no array buffers (the smallest per-step one a
     mistake could copy, the K candidates' IMU features, is 2.3 kB; their poses 26 kB)."""
     # No garbage collection from the warm-up to the end of the measurement: a full
     # collection empties CPython's free lists, and the small objects a step then
@@ -195,7 +195,7 @@ def test_a_step_allocates_no_arrays(default_model, walk_and_run, config):
     finally:
         tracemalloc.stop()
         gc.enable()
-    assert peak - base < 2304, f"{peak - base} bytes allocated at the peak of a step"
+    assert peak - base < 2048, f"{peak - base} bytes allocated at the peak of a step"
 
 
 def test_evaluate_reports_model_and_baselines_on_the_same_frames(small_model, fixtures, tmp_path, capsys):
@@ -295,7 +295,8 @@ def test_take_continuity_reaches_the_forward_pass(default_model, walk_and_run):
         rec = Reconstructor(default_model, RuntimeConfig(take_continuity=c))
         for y in walk:
             poses[c] = rec.step(y).rotations.copy()
-        assert rec._plan[-1].max() == pytest.approx(c)  # the plan's continuity per segment
+        split = rec._plan[4]  # the plan's shares of leaving mass: next phase, next phase within the take, ...
+        np.testing.assert_allclose(split[:, 1], c * (split[:, 0] + split[:, 1]))
     assert np.abs(poses[0.0] - poses[0.95]).max() > 1e-3
     with pytest.raises(ValueError, match="take_continuity"):
         RuntimeConfig(take_continuity=1.5)
