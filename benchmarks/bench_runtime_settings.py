@@ -53,7 +53,7 @@ def main() -> None:
     model = HierarchicalModel.load(resolve_model("default"))
     if args.copies > 1:
         model = model.tiled(args.copies)
-    walk, _ = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig())
+    walk = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig())
     features = np.resize(walk.y, (args.frames, walk.y.shape[1]))  # the walk repeated if it is shorter
     results = []
     for r in range(args.rounds):

@@ -54,6 +54,9 @@ class Skeleton:
         Phase names, indexed by a pose's ``phase``.
     meta : dict
         The whole ``meta`` message.
+    humanoid : list of str
+        Per joint its VRM 1.0 humanoid bone name ("" for none); empty from a daemon
+        before the canonical body.
     """
 
     joints: list[str]
@@ -63,6 +66,7 @@ class Skeleton:
     phases: list[str]
     meta: dict[str, Any]
     session: str = ""
+    humanoid: list[str] = field(default_factory=list)
 
     @classmethod
     def from_meta(cls, meta: wire.Message) -> Skeleton:
@@ -75,7 +79,10 @@ class Skeleton:
         root = int(f.get("root", 0))
         if not 0 <= root < len(joints):
             raise ProtocolError(f"meta of {meta.subject}: root {root} out of range")
-        return cls(joints, parents, offsets, root, list(f["phases"]), f, f["session"])
+        humanoid = [str(h) for h in f.get("humanoid") or []]
+        if humanoid and len(humanoid) != len(joints):
+            raise ProtocolError(f"meta of {meta.subject}: humanoid names {len(humanoid)} for {len(joints)} joints")
+        return cls(joints, parents, offsets, root, list(f["phases"]), f, f["session"], humanoid)
 
 
 @dataclass

@@ -41,8 +41,8 @@ from gaitcast.argtypes import positive_float, probability
 from gaitcast.daemon.emulator import U32, EmulatedSensor, Settings
 from gaitcast.daemon.emulator_tss3 import EmulatedSensor3, Settings3
 from gaitcast.errors import ConfigError, DeviceError
-from gaitcast.models.bvh import read_bvh
 from gaitcast.models.imu_io import load_imu
+from gaitcast.models.retarget import load_take
 from gaitcast.models.samples import resolve_bvh
 from gaitcast.models.virtual_imu import NoiseModel, synthesize_imu
 from gaitcast.protocol import threespace as ts
@@ -338,7 +338,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.imu:
         stream = load_imu(args.imu)
     else:
-        motion = read_bvh(resolve_bvh(args.bvh), frame_time=args.frame_time)
+        motion = load_take(resolve_bvh(args.bvh), frame_time=args.frame_time).motion
         stream = synthesize_imu(motion, rate=args.rate, noise=NoiseModel.level(args.noise, seed=args.seed))
     faults = Faults(
         corrupt_rate=args.corrupt_rate,

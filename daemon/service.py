@@ -62,6 +62,7 @@ def meta_fields(model: HierarchicalModel, model_spec: str, subject: str, session
         "model_hash": model.sha256,
         "imu_features": features,
         "licence": model.meta.get("licence", ""),
+        "humanoid": list(model.meta.get("humanoid", {}).get("bones", [])),
         **{k: wire.FIELDS["meta"][k] for k in ("axes", "rotation", "root_delta_frame")},
     }
 

@@ -37,6 +37,14 @@ def positive_int(text: str) -> int:
     return value
 
 
+def segment_frames(text: str) -> int:
+    """A training segment budget: a whole number of frames, at least 1000."""
+    value = _parse(text, int, "a whole number")
+    if value < 1000:
+        raise argparse.ArgumentTypeError(f"at least 1000 frames, got {text}")
+    return value
+
+
 def port(text: str) -> int:
     """A TCP port, 0 (pick a free one) to 65535."""
     value = _parse(text, int, "a port number")

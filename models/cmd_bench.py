@@ -64,17 +64,17 @@ def small_model(files: list[str], frames: int, base: HierarchicalModel) -> Hiera
     """A model trained on the first takes of ``files`` adding up to ``frames``."""
     from gaitcast.models.training import TrainConfig, build_model, prepare_take
 
-    takes, total, skeleton = [], 0, None
+    takes, total = [], 0
     per_file = max(60, frames // max(1, len(files)))
     for i, path in enumerate(files):
-        take, skeleton = prepare_take(path, i, TrainConfig())
+        take = prepare_take(path, i, TrainConfig())
         take.y, take.x, take.shape = take.y[:per_file], take.x[:per_file], take.shape[:per_file]
         take.segments = [s for s in take.segments if s.stop <= per_file]
         takes.append(take)
         total += len(take.y)
         if total >= frames:
             break
-    model = build_model(takes, skeleton, TrainConfig(), base.transitions)
+    model = build_model(takes, TrainConfig(), base.transitions)
     model.arrays["emission_sigma"] = base.arrays["emission_sigma"]
     model.meta["k_segments"] = base.meta["k_segments"]
     model.meta["validation"] = base.meta.get("validation", {})  # the same emission widths at runtime
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     base = HierarchicalModel.load(default_path)
     from gaitcast.models.training import TrainConfig, prepare_take
 
-    probe, _ = prepare_take([f for f in files if "_walk_normal_" in f][0], 0, TrainConfig())
+    probe = prepare_take([f for f in files if "_walk_normal_" in f][0], 0, TrainConfig())
     y = np.tile(probe.y, (int(np.ceil(args.frames / len(probe.y))), 1))[: args.frames]
     rows = []
     sizes = [("small", n) for n in SMALL] + [("large", n) for n in LARGE]

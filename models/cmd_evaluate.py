@@ -4,6 +4,12 @@ baselines on the same frames.
     gaitcast evaluate --model default --bvh held_out/*.bvh --label 'dataset-2_([a-z-]+)_'
     gaitcast evaluate --model my.gcm --bvh takes/*.bvh --noise high --misalign 10 --json
     gaitcast evaluate --model default --bvh take.bvh --plot eval-plots/
+    gaitcast evaluate --cross-validate subjects --folds 5 --bvh ../shared/data/cmu-locomotion
+    gaitcast evaluate --cross-corpus --bvh ../shared/data/cmu-locomotion ../shared/data/bandai-namco-2/bvh
+
+``--cross-validate`` trains its own models, one per fold, on people the scored
+takes do not show (:mod:`gaitcast.models.cross_validation`), and reports per
+person and per behaviour; ``--model`` is not used then.
 
 Each take's shin IMU is synthesised as the emulator would stream it (native rate,
 noise, decimation), the runtime reconstructs it frame by frame, and the result is
@@ -23,12 +29,14 @@ import json
 import re
 import sys
 
-from gaitcast.argtypes import positive_float
+from gaitcast.argtypes import positive_float, segment_frames
 from gaitcast.errors import ConfigError
+from gaitcast.models.cross_validation import GROUPINGS, cross_validate
 from gaitcast.models.evaluation import DEFAULT_LABEL, EvalConfig, evaluate
 from gaitcast.models.hmm import HierarchicalModel
 from gaitcast.models.runtime import VARIANTS, RuntimeConfig
-from gaitcast.models.samples import resolve_bvh, resolve_model
+from gaitcast.models.samples import expand_bvh, resolve_model
+from gaitcast.models.training import TrainConfig
 from gaitcast.models.virtual_imu import NoiseModel
 
 METRICS = ("mpjpe_cm", "mpjpe_heading_cm", "angle_deg", "jitter", "root_speed_error", "phase_agreement", "confidence")
@@ -38,7 +46,7 @@ HEADERS = ("mpjpe cm", "-heading", "angle deg", "jitter", "speed err", "phase", 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gaitcast evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default="default", help="model file, or 'default' (the bundled one)")
-    p.add_argument("--bvh", nargs="+", required=True, help="takes to evaluate (never trained on)")
+    p.add_argument("--bvh", nargs="+", required=True, help="takes to evaluate (never trained on), or folders of them")
     p.add_argument("--label", default=DEFAULT_LABEL, help="regular expression; its first group names a file's behaviour (default: the name without a trailing number)")
     p.add_argument("--frame-time", type=positive_float, help="seconds per BVH frame, overriding the header")
     p.add_argument("--noise", default="low", choices=NoiseModel.LEVELS, help="sensor noise of the evaluated takes (default low, as trained)")
@@ -50,6 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-baselines", action="store_true", help="skip the baselines (they need the model's training takes)")
     p.add_argument("--train-dir", action="append", default=[], help="where the model's training takes are (repeatable; default: the evaluated files' directories)")
     p.add_argument("--plot", metavar="DIR", help="write one picture per label: truth vs reconstruction, phase posterior (needs gaitcast[plot])")
+    p.add_argument("--cross-validate", choices=tuple(GROUPINGS), help="train per fold on some people and score on the others: by CMU subject, by Bandai style, or by corpus")
+    p.add_argument("--cross-corpus", action="store_true", help="the same as --cross-validate corpora: train on every corpus but one, score on that one, for each")
+    p.add_argument("--folds", type=int, default=5, help="folds of --cross-validate subjects|styles (default 5)")
+    p.add_argument("--group-pattern", metavar="REGEX", help="with --cross-validate: a regular expression whose first group, searched in a take's path, names its person")
+    p.add_argument("--segment-frames", type=segment_frames, default=TrainConfig.segment_frames, help="with --cross-validate: the models' segment budget (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
@@ -69,14 +82,18 @@ def main(argv: list[str] | None = None) -> int:
         runtime = RuntimeConfig(variant=args.variant, window=args.window, foot_cleanup=args.cleanup, blend_half_life=args.blend)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+    if args.cross_corpus:
+        if args.cross_validate not in (None, "corpora"):
+            raise ConfigError(f"--cross-corpus and --cross-validate {args.cross_validate}: choose one")
+        args.cross_validate = "corpora"
+    if args.cross_validate:
+        return _cross_validate(args, runtime)
     model_path = resolve_model(args.model)
     model = HierarchicalModel.load(model_path)
-    config = EvalConfig(label=args.label, frame_time=args.frame_time, noise=args.noise, misalign=args.misalign, runtime=runtime, baselines=not args.no_baselines, train_dirs=args.train_dir)
-    report = evaluate(model, [resolve_bvh(p) for p in args.bvh], config, model_name=model_path, show_progress=not args.json and sys.stderr.isatty(), plot_dir=args.plot)
+    config = _eval_config(args, runtime)
+    report = evaluate(model, expand_bvh(args.bvh), config, model_name=model_path, show_progress=not args.json and sys.stderr.isatty(), plot_dir=args.plot)
     if args.json:
-        json.dump(report, sys.stdout)
-        sys.stdout.write("\n")
-        return 0
+        return _print_json(report)
     print(f"model {model_path} ({report['sha256'][:12]}), {report['frames']} frames, noise {args.noise}, misalign {args.misalign} deg")
     print(f"{'':<28}{'frames':>8}" + "".join(f"{h:>11}" for h in HEADERS))
     print(_row("model (overall)", report["overall"]))
@@ -90,4 +107,42 @@ def main(argv: list[str] | None = None) -> int:
         print(f"baselines chosen on {c['chosen_on']}: nearest_neighbour W={c['nearest_neighbour']['window']}, knn_blend W={c['knn_blend']['window']} K={c['knn_blend']['k']}")
     if args.plot:
         print(f"wrote plots to {args.plot}")
+    return 0
+
+
+def _eval_config(args: argparse.Namespace, runtime: RuntimeConfig) -> EvalConfig:
+    return EvalConfig(label=args.label, frame_time=args.frame_time, noise=args.noise, misalign=args.misalign, runtime=runtime, baselines=not args.no_baselines, train_dirs=args.train_dir)
+
+
+def _print_json(report: dict) -> int:
+    json.dump(report, sys.stdout)
+    sys.stdout.write("\n")
+    return 0
+
+
+def _cross_validate(args: argparse.Namespace, runtime: RuntimeConfig) -> int:
+    if args.group_pattern:
+        try:
+            re.compile(args.group_pattern)
+        except re.error as e:
+            raise ConfigError(f"--group-pattern {args.group_pattern!r}: not a regular expression ({e})") from None
+    config = _eval_config(args, runtime)
+    report = cross_validate(expand_bvh(args.bvh), args.cross_validate, args.folds, TrainConfig(segment_frames=args.segment_frames), config,
+                            pattern=args.group_pattern, show_progress=not args.json and sys.stderr.isatty())
+    if args.json:
+        return _print_json(report)
+    print(f"{report['protocol']}: {len(report['folds'])} folds, noise {args.noise}, misalign {args.misalign} deg")
+    print(f"{'':<28}{'frames':>8}" + "".join(f"{h:>11}" for h in HEADERS))
+    for title, table in (("overall", {"": report["overall"]}), ("by person", report["by_person"]), ("by behaviour", report["by_behaviour"])):
+        print(title)
+        for name, methods in table.items():
+            for method, m in methods.items():
+                if m.get("frames"):
+                    print(_row(f"  {name} {method}".rstrip() if name else f"  {method}", m))
+    if "gain_over_knn_blend_pct" in report:
+        print(f"model vs knn_blend on the same frames: {report['gain_over_knn_blend_pct']:+.1f} % (positive: the model is better)")
+    for f in report["folds"]:
+        c = f.get("baseline_choice") or {}
+        chosen = f" knn_blend W={c['knn_blend']['window']} K={c['knn_blend']['k']} ({c['chosen_on']})" if c else ""
+        print(f"fold {f['fold']}: held out {', '.join(f['held_out'])}; trained on {f['training_takes']} takes, {f['states']} states;{chosen}")
     return 0

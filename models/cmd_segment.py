@@ -16,11 +16,11 @@ import os
 import sys
 
 from gaitcast.errors import ConfigError
-from gaitcast.models.bvh import read_bvh
 from gaitcast.argtypes import positive_float
 from gaitcast.models.samples import resolve_bvh
 from gaitcast.models.segmentation import segment_motion
 from gaitcast.models.progress import progress
+from gaitcast.models.retarget import load_take
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     totals: dict[str, dict[str, int]] = {}
     per_file = []
     for path in progress(args.bvh, desc="segmenting", unit="take", enabled=not args.json and len(args.bvh) > 1):
-        motion = read_bvh(resolve_bvh(path), frame_time=args.frame_time)
+        motion = load_take(resolve_bvh(path), frame_time=args.frame_time).motion
         seg = segment_motion(motion)
         stats = seg.completeness()
         for behaviour, d in stats.items():

@@ -15,11 +15,12 @@ import numpy as np
 
 from gaitcast.argtypes import positive_float
 from gaitcast.errors import ConfigError
-from gaitcast.models.bvh import UNIT_SCALES, read_bvh
+from gaitcast.models import canonical
+from gaitcast.models.bvh import UNIT_SCALES
 from gaitcast.models.contacts import foot_contacts
 from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_features
 from gaitcast.models.imu_io import save_imu
-from gaitcast.models.joint_map import detect_joint_map, load_joint_map
+from gaitcast.models.retarget import load_take
 from gaitcast.models.samples import resolve_bvh
 from gaitcast.models.virtual_imu import NoiseModel, SensorPlacement, synthesize_imu
 
@@ -52,8 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.output and not args.output.endswith((".npz", ".csv")):
         raise ConfigError(f"--output {args.output!r}: the file name must end in .npz or .csv")
-    motion = read_bvh(resolve_bvh(args.bvh), frame_time=args.frame_time, units=args.units)
-    jm = load_joint_map(args.joint_map, motion.skeleton) if args.joint_map else detect_joint_map(motion.skeleton, motion.source)
+    body = load_take(resolve_bvh(args.bvh), frame_time=args.frame_time, units=args.units, joint_map=args.joint_map)
+    motion, jm = body.motion, canonical.joint_map(body.motion.skeleton)
     noise = NoiseModel.level(args.noise, misalign_deg=args.misalign, seed=args.seed)
     stream = synthesize_imu(motion, joint_map=jm, placement=SensorPlacement(), noise=noise, rate=args.rate)
     config = ImuFeatureConfig(gravity_direction=args.gravity_direction)
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
 
     summary = {
         "source": motion.source,
-        "joint_map": jm.scheme,
+        "joint_map": body.scheme,
         "mocap_frames": motion.num_frames,
         "mocap_rate_hz": round(motion.rate, 6),
         "native_rate_hz": stream.rate,
@@ -88,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         json.dump(summary, sys.stdout)
         sys.stdout.write("\n")
         return 0
-    print(f"{motion.source}: {motion.num_frames} frames at {motion.rate:.3g} Hz, joint map {jm.scheme}")
+    print(f"{motion.source}: {motion.num_frames} frames at {motion.rate:.3g} Hz, joint map {body.scheme}, retargeted onto the canonical body")
     print(f"virtual right-shin IMU: {len(stream)} samples at {stream.rate:g} Hz -> {len(frames)} frames at {FRAME_RATE:g} Hz")
     for key in ("output", "plot"):
         if key in summary:

@@ -1,6 +1,11 @@
 """``gaitcast train``: build a model file from BVH takes.
 
-    gaitcast train --bvh ../shared/data/bandai-namco-2/bvh/*.bvh -o model.gcm
+    gaitcast train --bvh ../shared/data/cmu-locomotion -o model.gcm
+    gaitcast train --bvh ../shared/data/cmu-locomotion ../shared/data/bandai-namco-2/bvh --corpus-weight cmu=2 -o both.gcm
+
+Takes may come on any rig the joint map recognises (Bandai, CMU, Mixamo, Character
+Creator, Unreal, Rokoko, Xsens, ...) and at any frame rate: each is retargeted onto
+the canonical body. A folder stands for every .bvh below it.
 
 Prepares every take (features, virtual IMU, segmentation; a progress bar on a
 terminal), registers the phase segments, builds the hierarchical HMM, chooses the
@@ -16,18 +21,22 @@ import os
 import shlex
 import sys
 
+from gaitcast.argtypes import segment_frames
 from gaitcast.errors import ConfigError
-from gaitcast.models.samples import resolve_bvh
+from gaitcast.models.corpora import CORPORA
+from gaitcast.models.samples import expand_bvh
 from gaitcast.models.training import TrainConfig, train
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gaitcast train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--bvh", nargs="+", required=True, help="training takes (one skeleton)")
+    p.add_argument("--bvh", nargs="+", required=True, help="training takes or folders of them (any rigs, any frame rates)")
     p.add_argument("-o", "--output", required=True, help="model file to write")
     p.add_argument("--holdout", type=float, default=0.1, help="fraction of takes held out for validation (default 0.1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and the sensor noise")
     p.add_argument("--misalign", type=float, default=TrainConfig.misalign_deg, metavar="DEG", help="turn each take's virtual sensor this far about a random axis (mounting variety; default %(default)s)")
+    p.add_argument("--segment-frames", type=segment_frames, default=TrainConfig.segment_frames, help="segment budget: about this many 30 Hz frames of phase segments, shared by the corpora (default %(default)s: about 58k states, a file of about 13 MB)")
+    p.add_argument("--corpus-weight", action="append", default=[], metavar="NAME=W", help="a corpus' share of the budget (repeatable; corpora not named weigh 1): bandai-namco-2, cmu, other")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     return p
 
@@ -36,10 +45,19 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if not 0.0 <= args.holdout < 1.0:
         raise ConfigError(f"--holdout {args.holdout}: a fraction in [0, 1)")
-    paths = [resolve_bvh(p) for p in args.bvh]
+    weights = []
+    for item in args.corpus_weight:
+        name, _, value = item.partition("=")
+        try:
+            weights.append((name, float(value)))
+        except ValueError:
+            raise ConfigError(f"--corpus-weight {item!r}: NAME=WEIGHT, the weight a number") from None
+        if name not in CORPORA or weights[-1][1] < 0:
+            raise ConfigError(f"--corpus-weight {item!r}: NAME=WEIGHT with NAME one of {', '.join(CORPORA)} and the weight at least 0 (0 leaves the corpus out)")
+    paths = expand_bvh(args.bvh)
     command = "gaitcast train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[2:]))
     try:
-        model, summary = train(paths, TrainConfig(holdout=args.holdout, seed=args.seed, misalign_deg=args.misalign), command=command, show_progress=not args.json)
+        model, summary = train(paths, TrainConfig(holdout=args.holdout, seed=args.seed, misalign_deg=args.misalign, segment_frames=args.segment_frames, corpus_weights=tuple(weights)), command=command, show_progress=not args.json)
     except ValueError as e:
         raise ConfigError(str(e)) from None
     digest = model.save(args.output)
@@ -51,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     chosen = summary["validation"]["chosen"]
     print(f"trained on {summary['takes']} takes ({summary['frames']} frames), validated on {summary['validation_takes']}")
     print(f"{summary['phases']} phases, {summary['segments']} segments, {summary['states']} states; {summary['seconds']} s")
+    for corpus, c in summary["corpora"].items():
+        print(f"  corpus {corpus}: {c['kept_frames']} of {c['frames']} segment frames kept (weight {c['weight']:g})")
     for phase, n in summary["segments_per_phase"].items():
         print(f"  {phase:<24} {n:>6} segments")
     if chosen:

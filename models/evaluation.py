@@ -32,24 +32,28 @@ joints, without blending or foot clean-up):
 - ``mean_pose``: the training set's mean pose, walking at its mean speed.
 
 The baselines' database is the model's own training takes (found by name and
-checked by hash), W and K chosen on the model's validation takes.
+checked by hash, in and below the given folders), less any take being scored; W and
+K are chosen on the model's validation takes that are not scored, or, when all of
+them are, on every tenth training take (left out of the database while choosing):
+never on the frames they are scored on.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
+import zlib
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from gaitcast.errors import DataError, ModelError
-from gaitcast.models import quat
-from gaitcast.models.bvh import read_bvh
+from gaitcast.models import canonical, quat
 from gaitcast.models.features import FRAME_RATE
 from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.joint_map import detect_joint_map
 from gaitcast.models.progress import progress
+from gaitcast.models.retarget import load_take
 from gaitcast.models.runtime import PoseColumns, Reconstructor, RootMotion, RuntimeConfig, phase_names
 from gaitcast.models.segmentation import PHASES
 from gaitcast.models.skeleton import Skeleton
@@ -71,7 +75,7 @@ class TakeData:
     label: str
     y: np.ndarray  # (F, D) IMU features
     yaw: np.ndarray  # (F,) the sensor's yaw, radians
-    x: np.ndarray  # (F, X) pose features (model layout, rotations on the model's hemispheres)
+    x: np.ndarray  # (F, X) pose features (from prepare_takes: the model's layout, rotations on its hemispheres)
     skeleton: Skeleton
     translations: np.ndarray  # (F, J, 3) the take's local translations
     truth_rot: np.ndarray  # (F, J, 4) global rotations
@@ -101,21 +105,30 @@ def label_of(path: str, pattern: str = DEFAULT_LABEL) -> str:
 
 
 def find_training_files(model: HierarchicalModel, search_dirs: list[str], which: str = "train_files") -> list[str]:
-    """The model's training (or validation) takes on this machine, by name and hash.
+    """The model's training (or validation) takes on this machine, by name and hash,
+    searched for in ``search_dirs`` and every folder below them (a corpus with a
+    folder per subject).
 
     Raises
     ------
     DataError
         A take is missing from every directory or its content differs.
     """
+    by_name: dict[str, list[str]] = {}
+    for d in search_dirs:
+        for root, dirs, files in os.walk(d):
+            dirs.sort()
+            for f in sorted(files):
+                by_name.setdefault(f, []).append(os.path.join(root, f))
     found = []
     for entry in model.meta.get("provenance", {}).get(which, []):
-        candidates = [os.path.join(d, entry["file"]) for d in search_dirs if os.path.isfile(os.path.join(d, entry["file"]))]
+        candidates = by_name.get(entry["file"], [])
         if not candidates:
-            raise DataError(f"{entry['file']}: one of the model's {which.replace('_', ' ')} is not in {', '.join(search_dirs) or 'any directory'} (the baselines need them: pass --train-dir, or --no-baselines)")
-        if file_sha256(candidates[0]) != entry["sha256"]:
+            raise DataError(f"{entry['file']}: one of the model's {which.replace('_', ' ')} is not in {', '.join(search_dirs) or 'any directory'} or below (the baselines need them: pass --train-dir, or --no-baselines)")
+        match = next((c for c in candidates if file_sha256(c) == entry["sha256"]), None)
+        if match is None:
             raise DataError(f"{candidates[0]}: differs from the file the model was trained on (sha256 mismatch)")
-        found.append(candidates[0])
+        found.append(match)
     return found
 
 
@@ -131,11 +144,10 @@ def _model_layout(model: HierarchicalModel, x: np.ndarray) -> np.ndarray:
 
 
 def prepare(model: HierarchicalModel, path: str, *, label: str, frame_time: float | None, noise: str, misalign: float, seed: int) -> TakeData:
-    """Synthesise the IMU of one take as the emulator would and keep its truth."""
-    motion = read_bvh(path, frame_time=frame_time)
-    if list(motion.skeleton.names) != list(model.meta["skeleton"]["names"]):
-        raise DataError(f"{path}: its skeleton is not the model's ({len(motion.skeleton.names)} joints vs {len(model.meta['skeleton']['names'])})")
-    jm = detect_joint_map(motion.skeleton, motion.source)
+    """Synthesise the IMU of one take as the emulator would and keep its truth
+    (the take retargeted onto the canonical body, in its own proportions)."""
+    motion = load_take(path, frame_time=frame_time).motion
+    jm = canonical.joint_map(motion.skeleton)
     sig = take_signals(motion, jm, TrainConfig.of_model(model), NoiseModel.level(noise, misalign_deg=misalign, seed=seed))
     n = len(sig.y)
     behaviours, phase_idx = sig.segmentation.phase_per_frame()
@@ -143,7 +155,7 @@ def prepare(model: HierarchicalModel, path: str, *, label: str, frame_time: floa
     names = (names + [None] * n)[:n]
     motion30 = motion.resample(FRAME_RATE)
     rot_g, pos_g = motion30.forward_kinematics()
-    return TakeData(path, label, sig.y, sig.yaw, _model_layout(model, sig.x), motion30.skeleton, motion30.translations[:n], rot_g[:n], pos_g[:n], sig.pose.heading[:n], names)
+    return TakeData(path, label, sig.y, sig.yaw, sig.x, motion30.skeleton, motion30.translations[:n], rot_g[:n], pos_g[:n], sig.pose.heading[:n], names)
 
 
 def run_model(rec: Reconstructor, take: TakeData) -> Prediction:
@@ -223,7 +235,7 @@ def score(take: TakeData, pred: Prediction, groups: dict[str, np.ndarray], hips:
     return sums
 
 
-def _merge(parts: list[dict]) -> dict:
+def merge(parts: list[dict]) -> dict:
     """Means over frames of per-take sums."""
     frames = sum(p["frames"] for p in parts)
     out: dict = {"frames": frames}
@@ -304,10 +316,11 @@ def windows(y: np.ndarray, w: int, scale: np.ndarray) -> np.ndarray:
     return np.stack([padded[i : i + n] for i in range(w)], axis=1).reshape(n, -1)
 
 
-def knn_features(index: WindowIndex, y: np.ndarray, k: int, n_rot: int) -> np.ndarray:
+def knn_features(index: WindowIndex, y: np.ndarray, k: int, n_rot: int, found: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Inverse-distance weighted mean of the K nearest training frames' pose
-    features, (F, X); rotations share the model's hemispheres, renormalised."""
-    idx, dist = index.nearest(y, k)
+    features, (F, X); rotations share the model's hemispheres, renormalised.
+    ``found``: the result of ``index.nearest(y, k2)`` for some k2 >= k, to reuse."""
+    idx, dist = index.nearest(y, k) if found is None else (found[0][:, :k], found[1][:, :k])
     w = 1.0 / (dist + 1e-6)
     w /= w.sum(axis=1, keepdims=True)
     x = np.einsum("fk,fkx->fx", w, index.x[idx])
@@ -353,17 +366,34 @@ class EvalConfig:
     train_dirs: list = field(default_factory=list)
 
 
-def prepare_takes(model: HierarchicalModel, paths: list[str], config: EvalConfig, desc: str, seed0: int, noise: str, misalign: float, show: bool) -> list[TakeData]:
-    """:func:`prepare` for each of ``paths`` (take i seeded ``seed0 + i``), with a progress bar if ``show``."""
-    return [
-        prepare(model, p, label=label_of(p, config.label), frame_time=config.frame_time, noise=noise, misalign=misalign, seed=seed0 + i)
-        for i, p in enumerate(progress(paths, desc=desc, unit="take", enabled=show))
-    ]
+def take_seed(path: str, seed0: int) -> int:
+    """The noise seed of a take: ``seed0`` plus a number from its file name, so a
+    take draws the same sensor noise in every list it is part of (cross-validation folds)."""
+    return seed0 + zlib.crc32(os.path.basename(path).encode()) % 1_000_000
+
+
+def prepare_takes(model: HierarchicalModel, paths: list[str], config: EvalConfig, desc: str, seed0: int, noise: str, misalign: float, show: bool, cache: dict | None = None) -> list[TakeData]:
+    """:func:`prepare` for each of ``paths`` (seeded by :func:`take_seed`), in the
+    model's layout, with a progress bar if ``show``.
+
+    ``cache`` (a dict the caller keeps) holds prepared takes between calls for
+    models trained with the same :class:`TrainConfig` (cross-validation folds):
+    each take is synthesised once per noise setting."""
+    out = []
+    for p in progress(paths, desc=desc, unit="take", enabled=show):
+        key = (p, config.frame_time, config.label, noise, misalign, seed0, repr(TrainConfig.of_model(model)))
+        take = cache.get(key) if cache is not None else None
+        if take is None:
+            take = prepare(model, p, label=label_of(p, config.label), frame_time=config.frame_time, noise=noise, misalign=misalign, seed=take_seed(p, seed0))
+            if cache is not None:
+                cache[key] = take
+        out.append(dataclasses.replace(take, x=_model_layout(model, take.x.copy())))
+    return out
 
 
 def _report(parts: list[tuple[str, dict]]) -> dict:
     labels = sorted({label for label, _ in parts})
-    return {"overall": _merge([p for _, p in parts]), "by_label": {lab: _merge([p for l2, p in parts if l2 == lab]) for lab in labels}}
+    return {"overall": merge([p for _, p in parts]), "by_label": {lab: merge([p for l2, p in parts if l2 == lab]) for lab in labels}}
 
 
 def _choose_baselines(train: list[TakeData], val: list[TakeData], groups: dict, hips: int, columns: PoseColumns, scale: np.ndarray, runtime: RuntimeConfig) -> dict:
@@ -372,16 +402,25 @@ def _choose_baselines(train: list[TakeData], val: list[TakeData], groups: dict, 
     grid = []
     for w in W_GRID:
         index = WindowIndex(train, w, scale)
+        found = [index.nearest(t.y, max(K_GRID)) for t in val]  # one search per take serves every K (nearest first)
         for k in (1,) + K_GRID:
-            parts = [score(t, integrate(knn_features(index, t.y, k, n_rot) if k > 1 else index.x[index.nearest(t.y, 1)[0][:, 0]], columns, t.truth_pos[0, hips], float(t.heading[0]), t.yaw, runtime), groups, hips) for t in val]
-            grid.append({"window": w, "k": k, "mpjpe_cm": _merge(parts)["mpjpe_cm"]})
+            parts = [score(t, integrate(knn_features(index, t.y, k, n_rot, f) if k > 1 else index.x[f[0][:, 0]], columns, t.truth_pos[0, hips], float(t.heading[0]), t.yaw, runtime), groups, hips) for t, f in zip(val, found)]
+            grid.append({"window": w, "k": k, "mpjpe_cm": merge(parts)["mpjpe_cm"]})
     nn = min((g for g in grid if g["k"] == 1), key=lambda g: g["mpjpe_cm"])
     blend = min((g for g in grid if g["k"] > 1), key=lambda g: g["mpjpe_cm"])
     return {"grid": grid, "nearest_neighbour": nn, "knn_blend": blend}
 
 
-def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = EvalConfig(), model_name: str = "", show_progress: bool = False, plot_dir: str | None = None) -> dict:
-    """Score the model (and the baselines) on ``paths``; the JSON-shaped report."""
+def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = EvalConfig(), model_name: str = "", show_progress: bool = False, plot_dir: str | None = None, cache: dict | None = None, keep_parts: bool = False) -> dict:
+    """Score the model (and the baselines) on ``paths``; the JSON-shaped report.
+
+    The baselines' database is the model's training takes; their window and K are
+    chosen on the model's validation takes that are not scored here (or, when all
+    of them are, on every tenth training take, left out of the database while
+    choosing), so the baselines are never tuned on the frames they are scored on.
+    ``cache``: see :func:`prepare_takes`. ``keep_parts`` adds ``parts``: per take
+    path its per-frame sums (:func:`score`), for :func:`merge` over other groupings.
+    """
     if not paths:
         raise DataError("no takes to evaluate")
     groups = model.joint_groups()
@@ -389,7 +428,7 @@ def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = Ev
     hips = model.joint_index("hips")
     columns = PoseColumns.of(model)
     n_rot = columns.root_delta
-    takes = prepare_takes(model, paths, config, "preparing takes", 10_000, config.noise, config.misalign, show_progress)
+    takes = prepare_takes(model, paths, config, "preparing takes", 10_000, config.noise, config.misalign, show_progress, cache)
     parts, predictions = [], {}
     rec = Reconstructor(model, config.runtime)  # built once: reset per take
     for take in progress(takes, desc="reconstructing", unit="take", enabled=show_progress):
@@ -398,17 +437,29 @@ def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = Ev
         parts.append((take.label, score(take, pred, groups, hips)))
     report = {"model": model_name, "sha256": model.sha256, "frames": sum(len(t.y) for t in takes), **_report(parts)}
     report["settings"] = {"noise": config.noise, "misalign_deg": config.misalign, "runtime": asdict(config.runtime)}
+    if keep_parts:
+        report["parts"] = {t.path: p for t, (_, p) in zip(takes, parts)}
     if config.baselines:
         dirs = config.train_dirs or sorted({os.path.dirname(os.path.abspath(p)) for p in paths})
         train_paths = find_training_files(model, dirs, "train_files")
         val_paths = find_training_files(model, dirs, "validation_files")
-        if not train_paths or not val_paths:
-            raise ModelError("the model records no training or validation takes: the baselines cannot be built (--no-baselines)")
+        if not train_paths:
+            raise ModelError("the model records no training takes: the baselines cannot be built (--no-baselines)")
         trained = TrainConfig.of_model(model)  # the database as training saw it: noise level, mount variety
-        train = prepare_takes(model, train_paths, config, "baseline database", 0, trained.noise, trained.misalign_deg, show_progress)
-        val = prepare_takes(model, val_paths, config, "baseline validation", 20_000, trained.noise, trained.misalign_deg, show_progress)
+        train = prepare_takes(model, train_paths, config, "baseline database", 0, trained.noise, trained.misalign_deg, show_progress, cache)
+        scored = {os.path.realpath(p) for p in paths}
+        tune = [t for t in prepare_takes(model, val_paths, config, "baseline validation", 0, trained.noise, trained.misalign_deg, show_progress, cache) if os.path.realpath(t.path) not in scored]
+        train = [t for t in train if os.path.realpath(t.path) not in scored]  # never find a scored frame itself
+        database = train
+        if tune:
+            chosen_on = f"{len(tune)} validation takes of the model, none of them scored"
+        else:
+            tune, database = database[::10], [t for i, t in enumerate(database) if i % 10]
+            chosen_on = f"{len(tune)} training takes of the model (every tenth), left out of the database while choosing; none of them scored"
+        if not tune or not database:
+            raise ModelError("the model's training takes are all scored here: the baselines cannot be tuned on other takes (--no-baselines)")
         scale = model.arrays["emission_sigma"].astype(np.float64)
-        chosen = _choose_baselines(train, val, groups, hips, columns, scale, config.runtime)
+        chosen = _choose_baselines(database, tune, groups, hips, columns, scale, config.runtime)
         mean_x = mean_features(train, n_rot)
         baselines = {}
         for name in BASELINES:
@@ -425,8 +476,10 @@ def evaluate(model: HierarchicalModel, paths: list[str], config: EvalConfig = Ev
                     x = knn_features(index, take.y, k, n_rot)
                 bparts.append((take.label, score(take, integrate(x, columns, take.truth_pos[0, hips], float(take.heading[0]), take.yaw, config.runtime), groups, hips)))
             baselines[name] = _report(bparts)
+            if keep_parts:
+                baselines[name]["parts"] = {t.path: p for t, (_, p) in zip(takes, bparts)}
         report["baselines"] = baselines
-        report["baseline_choice"] = {"nearest_neighbour": chosen["nearest_neighbour"], "knn_blend": chosen["knn_blend"], "chosen_on": f"{len(val)} validation takes of the model"}
+        report["baseline_choice"] = {"nearest_neighbour": chosen["nearest_neighbour"], "knn_blend": chosen["knn_blend"], "chosen_on": chosen_on}
     if plot_dir:
         from gaitcast.models.plots import plot_evaluation
 

@@ -37,15 +37,16 @@ small. The model's ``pose_features`` meta states the layout. The runtime
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
+import os
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 if TYPE_CHECKING:  # imported where used: the daemon never needs scipy
     import scipy.sparse
 
+from gaitcast.models import canonical
 from gaitcast.models.model_file import ModelFile, load_model, save_model
 
 MODEL_KIND = "gaitcast-hierarchical-hmm"
@@ -208,6 +209,13 @@ class HierarchicalModel:
             transitions = Transitions(**mf.meta["transitions"])
         except (KeyError, TypeError, ValueError) as e:
             raise ModelError(f"{path}: bad transition parameters: {e}") from None
+        names = tuple(mf.meta.get("skeleton", {}).get("names", ()))
+        if names != canonical.JOINTS:
+            raise ModelError(
+                f"{path}: trained on a {len(names)}-joint source rig, before gaitcast's canonical body: "
+                f"this version reconstructs and streams the canonical humanoid only. Rebuild it from its takes with "
+                f"`gaitcast train --bvh TAKES... -o {os.path.basename(str(path))}` (its takes: `gaitcast info --model {path}`)"
+            )
         model = cls(mf.arrays, transitions, mf.meta, mf.sha256)
         problem = model.inconsistency()
         if problem:

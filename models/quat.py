@@ -83,6 +83,39 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v + w * t + _cross(u, t)
 
 
+def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation turning the direction of ``a`` into that of ``b``, (..., 4).
+
+    ``a`` and ``b`` are vectors (..., 3), any length; where either is zero the
+    identity; where they are opposite, a half turn about an axis orthogonal to ``a``.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a, b = np.broadcast_arrays(a, b)
+    na, nb = np.linalg.norm(a, axis=-1, keepdims=True), np.linalg.norm(b, axis=-1, keepdims=True)
+    ok = (na > 1e-12) & (nb > 1e-12)
+    ua, ub = a / np.where(ok, na, 1.0), b / np.where(ok, nb, 1.0)
+    dot = np.sum(ua * ub, axis=-1, keepdims=True)
+    q = np.concatenate((1.0 + dot, _cross(ua, ub)), axis=-1)
+    opposite = (dot[..., 0] < -1.0 + 1e-9) & ok[..., 0]
+    if np.any(opposite):
+        # Any axis orthogonal to a: cross with the coordinate axis it is least along.
+        pick = np.eye(3)[np.argmin(np.abs(ua[opposite]), axis=-1)]
+        axis = _cross(ua[opposite], pick)
+        q[opposite] = np.concatenate((np.zeros(axis.shape[:-1] + (1,)), axis), axis=-1)
+    q = np.where(ok, q, IDENTITY)
+    return normalize(q)
+
+
+def mean(q: np.ndarray) -> np.ndarray:
+    """The average of rotations ``(N, 4)``, shape (4,), w >= 0: Markley's eigenvector
+    mean, which does not care on which hemisphere each one is."""
+    q = np.asarray(q, dtype=np.float64)
+    _, vectors = np.linalg.eigh(q.T @ q)
+    top = vectors[:, -1]
+    return top if top[0] >= 0 else -top
+
+
 def canonical(q: np.ndarray) -> np.ndarray:
     """The same rotations on the hemisphere ``w >= 0``."""
     return np.where(q[..., :1] < 0.0, -q, q)

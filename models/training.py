@@ -1,6 +1,10 @@
 """Training: BVH takes -> segmented, registered phase segments -> the hierarchical
 HMM (:mod:`gaitcast.models.hmm`).
 
+Takes on any rig and at any frame rate are retargeted onto the canonical body
+(:mod:`gaitcast.models.retarget`) and assigned a corpus (:mod:`gaitcast.models.corpora`);
+a segment budget shared by corpus weights (:func:`select_segments`) bounds the
+model's size, and the model inherits the most restrictive licence of its corpora.
 Per take: 30 Hz pose features, the virtual shin IMU synthesised exactly as the
 emulator would (native rate, low noise, seeded by the take) and decimated to the
 same 30 Hz frames, and the gait segmentation. Segments are grouped by phase,
@@ -15,18 +19,20 @@ recorded in the model.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import platform
 import time
+import zlib
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from gaitcast import __version__
-from gaitcast.models import quat
-from gaitcast.models.bvh import read_bvh
+from gaitcast.models import canonical, quat
 from gaitcast.models.contacts import ContactThresholds
+from gaitcast.models.corpora import corpus_of, licence_of
 from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, PoseFeatures, imu_features, pose_features, stream_yaw
 from gaitcast.models.hmm import (
     PAPER_TRANSITIONS,
@@ -38,9 +44,10 @@ from gaitcast.models.hmm import (
     forward_plan,
     forward_step,
 )
-from gaitcast.models.joint_map import JointMap, detect_joint_map
+from gaitcast.models.joint_map import JointMap
 from gaitcast.models.progress import progress
 from gaitcast.models.registration import heading_free_positions, register
+from gaitcast.models.retarget import load_take
 from gaitcast.models.segmentation import PHASES, Segmentation, SegmentationConfig, segment_motion
 from gaitcast.models.skeleton import Motion
 from gaitcast.models.virtual_imu import NoiseModel, SensorPlacement, synthesize_imu
@@ -68,6 +75,8 @@ class TrainConfig:
     holdout: float = 0.1
     seed: int = 0
     validation_frames: int = 1500
+    segment_frames: int = 90_000  # the budget of 30 Hz phase-segment frames; registration makes about 0.65 states of each (~200 bytes a state: a file of about 13 MB)
+    corpus_weights: tuple = ()  # ((corpus, weight), ...): each corpus' share of the budget; unnamed ones weigh 1
 
     @classmethod
     def of_model(cls, model: HierarchicalModel) -> TrainConfig:
@@ -94,16 +103,16 @@ class Take:
     x: np.ndarray  # (F, X) stored pose features
     y: np.ndarray  # (F, D) IMU features
     shape: np.ndarray  # (F, J, 3) heading-free joint positions
-    scheme: str = ""  # the skeleton's joint-map scheme
+    scheme: str = ""  # the source rig's joint-map scheme
     segments: list = field(default_factory=list)
+    corpus: str = ""  # :func:`gaitcast.models.corpora.corpus_of`
+    offsets: np.ndarray | None = None  # (J, 3) the subject's canonical rest offsets, metres
 
 
-def _licence(schemes: set[str]) -> str:
-    """The licence a model inherits from its data (known by its skeleton)."""
-    if "bandai-namco" in schemes:
-        return ("CC BY-NC 4.0, non-commercial use only. Derived from Bandai-Namco-Research-Motiondataset-2 "
-                "(c) Bandai Namco Research Inc., 2022; changed: features extracted, IMU synthesised, model trained.")
-    return "inherited from the training data (see their licences)"
+def _file_entry(take: Take) -> dict:
+    """A training file in the model's provenance: name, hash, corpus, rig and the subject's leg length."""
+    return {"file": os.path.basename(take.path), "sha256": file_sha256(take.path), "corpus": take.corpus,
+            "rig": take.scheme, "leg_length_m": round(canonical.leg_length_of(take.offsets), 4)}
 
 
 def file_sha256(path: str) -> str:
@@ -138,18 +147,19 @@ def take_signals(motion: Motion, joint_map: JointMap, config: TrainConfig, noise
     return TakeSignals(pf, y, yaw, seg, pose_columns(pf, seg.feet_down(n), yaw))
 
 
-def prepare_take(path: str, index: int, config: TrainConfig) -> tuple[Take, object]:
-    """Features, IMU and segmentation of one take; returns (take, skeleton)."""
-    motion = read_bvh(path)
-    jm = detect_joint_map(motion.skeleton, motion.source)
+def prepare_take(path: str, index: int, config: TrainConfig) -> Take:
+    """Features, IMU and segmentation of one take, retargeted onto the canonical body."""
+    body = load_take(path)
+    motion = body.motion
+    jm = canonical.joint_map(motion.skeleton)
     noise = NoiseModel.level(config.noise, misalign_deg=config.misalign_deg, seed=config.seed * 100_003 + index)
     sig = take_signals(motion, jm, config, noise)
     n = len(sig.y)
     motion30 = motion.resample(FRAME_RATE)
     _, pos = motion30.forward_kinematics()
     shape = heading_free_positions(pos, jm.joint("hips"), sig.pose.heading)
-    take = Take(path, sig.x, sig.y, shape, jm.scheme, [s for s in sig.segmentation.segments if s.stop <= n and len(s) >= 1])
-    return take, motion.skeleton
+    segments = [s for s in sig.segmentation.segments if s.stop <= n and len(s) >= 1]
+    return Take(path, sig.x, sig.y, shape, body.scheme, segments, corpus_of(path, body.scheme).name, motion.skeleton.offsets)
 
 
 def pose_columns(pf: PoseFeatures, feet_down: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -177,11 +187,7 @@ def rotation_reference(takes: list[Take], n_joints: int) -> np.ndarray:
     the next; averaging across such a flip cancels the rotation out.
     """
     q = np.concatenate([t.x[::5, : 4 * n_joints].reshape(-1, n_joints, 4) for t in takes]).astype(np.float64)
-    ref = np.empty((n_joints, 4))
-    for j in range(n_joints):
-        _, vectors = np.linalg.eigh(q[:, j].T @ q[:, j])
-        ref[j] = vectors[:, -1] if vectors[0, -1] >= 0 else -vectors[:, -1]
-    return ref
+    return np.stack([quat.mean(q[:, j]) for j in range(n_joints)])
 
 
 def _align(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -192,11 +198,12 @@ def _align(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return out
 
 
-def build_model(takes: list[Take], skeleton, config: TrainConfig, transitions: Transitions = PAPER_TRANSITIONS) -> HierarchicalModel:
-    """Register the takes' phase segments and assemble the model arrays."""
-    jm = detect_joint_map(skeleton)
-    joint_map_scheme = jm.scheme
-    joint_map_parts = {part: skeleton.names[ref.joint] + ("/end" if ref.end_site is not None else "") for part, ref in jm.parts.items()}
+def build_model(takes: list[Take], config: TrainConfig, transitions: Transitions = PAPER_TRANSITIONS) -> HierarchicalModel:
+    """Register the takes' phase segments and assemble the model arrays.
+
+    The model's skeleton is the canonical body with the mean of the takes'
+    proportions (what the daemon streams)."""
+    skeleton = canonical.skeleton(np.mean([t.offsets for t in takes], axis=0))
     phases = sorted({(s.behaviour, s.phase) for t in takes for s in t.segments}, key=lambda bp: (BEHAVIOURS.index(bp[0]), bp[1]))
     phase_id = {bp: i for i, bp in enumerate(phases)}
     n_rot = 4 * skeleton.num_joints
@@ -282,7 +289,8 @@ def build_model(takes: list[Take], skeleton, config: TrainConfig, transitions: T
             "training_noise": config.noise,
             "training_noise_parameters": asdict(NoiseModel.level(config.noise, misalign_deg=config.misalign_deg)),
         },
-        "joint_map": {"scheme": joint_map_scheme, "parts": joint_map_parts},
+        "joint_map": {"scheme": "canonical", "parts": dict(canonical.CANONICAL_PARTS)},
+        "humanoid": {"standard": "VRM 1.0 humanoid bones", "bones": list(canonical.JOINTS)},
         "segmentation": asdict(config.segmentation),
         "k_segments": K_GRID[-2],
     }
@@ -382,26 +390,86 @@ def choose_k(model: HierarchicalModel, validation: list[Take], frames: int) -> d
     return {"grid": scores, "chosen": best}
 
 
+def select_segments(takes: list[Take], segment_frames: int, weights: dict[str, float], seed: int) -> tuple[list[Take], dict]:
+    """Keep about ``segment_frames`` 30 Hz frames of phase segments, shared between the corpora
+    by ``weights`` (name -> weight; a corpus not named weighs 1), so that one big
+    corpus does not drown a small one. A corpus with fewer frames than its share
+    keeps them all and the rest goes to the others. Within a corpus every phase
+    keeps the same fraction of its segments (at least one), drawn at random
+    (``seed``); a corpus of weight 0 keeps none (:func:`fit` leaves such a corpus out altogether). Returns the takes with the kept segments (new objects) and what was kept.
+    """
+    frames: dict[str, int] = {}
+    for t in takes:
+        frames[t.corpus] = frames.get(t.corpus, 0) + sum(len(s) for s in t.segments)
+    share = {c: max(0.0, float(weights.get(c, 1.0))) for c in frames}
+    budget, left = {}, dict(frames)
+    room = float(segment_frames)
+    while left:  # water-filling: corpora under their share keep everything
+        total_w = sum(share[c] for c in left) or 1.0
+        small = {c: n for c, n in left.items() if n <= room * share[c] / total_w}
+        if not small:
+            budget.update({c: room * share[c] / total_w for c in left})
+            break
+        for c, n in small.items():
+            budget[c] = n
+            room -= n
+            del left[c]
+    kept, out = {}, list(takes)
+    for corpus, n in frames.items():
+        # One stream per corpus: changing one corpus' takes leaves another's draw alone.
+        rng = np.random.default_rng([seed, zlib.crc32(corpus.encode())])
+        fraction = min(1.0, budget[corpus] / max(n, 1))
+        groups: dict[tuple, list] = {}
+        for ti, t in enumerate(takes):
+            if t.corpus == corpus:
+                for si, seg in enumerate(t.segments):
+                    groups.setdefault((seg.behaviour, seg.phase), []).append((ti, si))
+        keep = set()
+        for members in groups.values():
+            k = max(1, int(round(fraction * len(members)))) if share[corpus] > 0 else 0
+            keep.update(members[i] for i in rng.permutation(len(members))[:k])
+        for ti, t in enumerate(takes):
+            if t.corpus == corpus:
+                out[ti] = dataclasses.replace(t, segments=[seg for si, seg in enumerate(t.segments) if (ti, si) in keep])
+        kept[corpus] = {"frames": n, "kept_frames": int(sum(len(s) for t in out if t.corpus == corpus for s in t.segments)), "weight": share[corpus]}
+    return out, kept
+
+
+def prepare_takes(paths: list[str], config: TrainConfig, show_progress: bool = True) -> list[Take]:
+    """:func:`prepare_take` for each path, in the order given (a take's index seeds
+    its sensor noise), with a progress bar."""
+    return [prepare_take(p, i, config) for i, p in enumerate(progress(paths, desc="preparing takes", unit="take", enabled=show_progress))]
+
+
+def order_paths(paths: list[str]) -> list[str]:
+    """Takes ordered by file name, not full path: a take's index seeds its sensor
+    noise and the holdout split, so the same takes give the same model wherever they live."""
+    return sorted(set(paths), key=lambda p: (os.path.basename(p), p))
+
+
 def train(paths: list[str], config: TrainConfig = TrainConfig(), command: str = "", show_progress: bool = True) -> tuple[HierarchicalModel, dict]:
-    """Train a model from BVH takes; returns the model (unsaved) and a summary."""
+    """Train a model from BVH takes on any supported rigs; returns the model (unsaved) and a summary."""
+    paths = order_paths(paths)
+    return fit(prepare_takes(paths, config, show_progress), config, command)
+
+
+def fit(prepared: list[Take], config: TrainConfig, command: str = "") -> tuple[HierarchicalModel, dict]:
+    """The model of prepared takes (:func:`prepare_takes`): the validation split held
+    out by take, the segment budget, the model and its choices; returns (model, summary)."""
     started = time.perf_counter()
-    # Ordered by file name, not full path: a take's index seeds its sensor noise and
-    # the holdout split, so the same takes must give the same model wherever they live.
-    paths = sorted(set(paths), key=lambda p: (os.path.basename(p), p))
-    train_paths, val_paths = split_takes(paths, config.holdout, config.seed)
-    takes, val_takes, skeleton = [], [], None
-    for i, path in enumerate(progress(paths, desc="preparing takes", unit="take", enabled=show_progress)):
-        take, sk = prepare_take(path, i, config)
-        if skeleton is None:
-            skeleton = sk
-        elif sk.names != skeleton.names:
-            raise ValueError(f"{path}: a different skeleton from the first take; train one skeleton per model")
-        (val_takes if path in val_paths else takes).append(take)
+    weights = dict(config.corpus_weights)
+    prepared = [t for t in prepared if weights.get(t.corpus, 1.0) > 0]  # weight 0: not trained, not validated on
+    _, val_paths = split_takes([t.path for t in prepared], config.holdout, config.seed)
+    val_set = set(val_paths)
+    takes = [t for t in prepared if t.path not in val_set]
+    val_takes = [t for t in prepared if t.path in val_set]
     if not takes or not any(t.segments for t in takes):
         raise ValueError("no phase segments in the training takes: nothing to learn")
-    model = build_model(takes, skeleton, config)
+    takes, budget = select_segments(takes, config.segment_frames, weights, config.seed)
+    model = build_model(takes, config)
     validation = choose_parameters(model, val_takes, config.validation_frames) if val_takes else {"grid": [], "chosen": None, "frames": 0}
     validation["k"] = choose_k(model, val_takes, config.validation_frames // 3) if val_takes else {"grid": [], "chosen": None}
+    licence = licence_of({t.corpus for t in prepared})
     per_phase = np.bincount(model.arrays["segment_phase"], minlength=len(model.meta["phases"]))
     segments_per_phase = {f"{b}/{name}": int(n) for (b, name), n in zip(model.meta["phases"], per_phase)}
     summary = {
@@ -413,18 +481,22 @@ def train(paths: list[str], config: TrainConfig = TrainConfig(), command: str = 
         "segments_per_phase": segments_per_phase,
         "states": model.num_states,
         "transitions": asdict(model.transitions),
+        "corpora": budget,
         "validation": validation,
         "seconds": round(time.perf_counter() - started, 1),
     }
     model.meta.update(
         {
-            "licence": _licence({t.scheme for t in takes + val_takes}),
+            "licence": licence["text"],
+            "licence_terms": licence,
             "provenance": {
                 "command": command,
                 "gaitcast_version": __version__,
                 "python": platform.python_version(),
-                "train_files": [{"file": os.path.basename(p), "sha256": file_sha256(p)} for p in train_paths],
-                "validation_files": [{"file": os.path.basename(p), "sha256": file_sha256(p)} for p in val_paths],
+                "train_files": [_file_entry(t) for t in takes],
+                "validation_files": [_file_entry(t) for t in val_takes],
+                "corpus_weights": dict(config.corpus_weights),
+                "segment_frames": config.segment_frames,
                 "holdout": config.holdout,
                 "seed": config.seed,
             },

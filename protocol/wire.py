@@ -116,6 +116,7 @@ FIELDS: dict[str, dict[str, Any]] = {
         "rotation": {"space": "local", "order": "wxyz", "convention": "child = parent * local, about the rest offsets"},
         "root_delta_frame": "heading",
         "licence": "",
+        "humanoid": [],
     },
     "pose": {
         "v": REQUIRED,

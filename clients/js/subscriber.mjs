@@ -135,9 +135,12 @@ function skeletonOf(meta) {
   if (!ok) throw new BadMessage("meta: joints, parents, offsets and phases disagree");
   const root = meta.root ?? 0;
   if (!Number.isInteger(root) || root < 0 || root >= joints.length) throw new BadMessage(`meta: root ${root} out of range`);
+  const humanoid = meta.humanoid ?? [];  // added in v1 with the canonical body: absent from older daemons
+  if (!strings(humanoid) || (humanoid.length && humanoid.length !== joints.length)) throw new BadMessage("meta: humanoid names disagree with joints");
   return {
     session: meta.session,
-    joints,          // joint names, e.g. "Hips", "UpperLeg_L"
+    joints,          // joint names, e.g. "hips", "leftUpperLeg" (the canonical body)
+    humanoid,        // per joint its VRM 1.0 humanoid bone ("" none; [] from older daemons)
     parents,         // parent index of each joint, -1 for the top one
     offsets,         // rest offset [x, y, z] from the parent, metres
     root,            // the joint the root motion moves (the hips)
@@ -243,7 +246,7 @@ const vec = (x, n) => (Array.isArray(x) && x.length === n && x.every((v) => type
 
 function printMeta(subject, sk, opts) {
   if (opts.json) {
-    console.log(JSON.stringify({ kind: "meta", subject, session: sk.session, rate_hz: sk.rateHz, root: sk.root, joints: sk.joints, parents: sk.parents, phases: sk.phases }));
+    console.log(JSON.stringify({ kind: "meta", subject, session: sk.session, rate_hz: sk.rateHz, root: sk.root, joints: sk.joints, humanoid: sk.humanoid, parents: sk.parents, phases: sk.phases }));
   } else {
     console.log(`${subject}: session ${sk.session}, ${sk.joints.length} joints, ${sk.rateHz} Hz, phases ${sk.phases.join(" ")}`);
   }

@@ -149,7 +149,7 @@ def test_tap_json_lines(stack):
     assert r.returncode == 0, r.stderr
     lines = [json.loads(line) for line in r.stdout.splitlines()]
     assert len(lines) == 20 and [x["seq"] for x in lines] == list(range(lines[0]["seq"], lines[0]["seq"] + 20))
-    assert len(lines[0]["rotations"]) == 22 and lines[0]["subject"] == "ped01" and "phase_name" in lines[0]
+    assert len(lines[0]["rotations"]) == 21 and lines[0]["subject"] == "ped01" and "phase_name" in lines[0]
     assert "tap: 20 poses, 0 missed" in r.stderr
 
 

@@ -189,6 +189,7 @@ def test_js_client_reads_a_live_daemon(stack, client):
     assert len(poses) == 30, f"{len(poses)} pose lines:\n{err[-2000:]}"
     assert metas and metas[0]["joints"] == meta["joints"] and metas[0]["phases"] == meta["phases"]
     assert metas[0]["parents"] == meta["parents"] and metas[0]["session"] == meta["session"]
+    assert metas[0]["humanoid"] == meta["humanoid"] == meta["joints"]  # the canonical body's VRM humanoid names
     check_poses(poses, len(meta["joints"]), meta["phases"])
     assert all(p["subject"] == "ped01" and p["session"] == meta["session"] for p in poses)
 

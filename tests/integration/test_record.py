@@ -98,8 +98,8 @@ def test_record_a_walk_to_bvh(stack, tmp_path):
     assert 0.4 < forward_speed < 2.5, forward_speed
     # Feet stay near the floor, head above the hips.
     names = list(motion.skeleton.names)
-    assert pos_g[:, names.index("Head"), 1].min() > hips_pos[:, 1].max()
-    assert pos_g[:, names.index("Foot_L"), 1].min() > -0.1
+    assert pos_g[:, names.index("head"), 1].min() > hips_pos[:, 1].max()
+    assert pos_g[:, names.index("leftFoot"), 1].min() > -0.1
 
 
 def test_sigterm_keeps_every_frame(stack, tmp_path):

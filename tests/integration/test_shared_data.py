@@ -95,3 +95,50 @@ def test_train_on_a_slice_of_the_bandai_set(data_dir, tmp_path):
     back = HierarchicalModel.load(str(out))
     assert back.sha256 == digest and back.num_states == summary["states"]
     assert back.meta["provenance"]["validation_files"] and "CC BY-NC" in back.meta["licence"]
+
+
+def test_train_on_two_corpora_rigs_and_rates_at_once(data_dir, fixtures):
+    """Bandai (30 fps) and CMU (24 fps, DAZ rig) takes and a Mixamo-rig fixture in one
+    model: the budget is shared by the corpus weights, provenance names each file's
+    corpus, the licence is the stricter one, and the takes are found again below the data folder."""
+    from gaitcast.models.evaluation import find_training_files
+    from gaitcast.models.training import TrainConfig, train
+
+    bandai = [str(p) for p in sorted((data_dir / "bandai-namco-2" / "bvh").glob("dataset-2_walk_*.bvh"))[::12]]
+    cmu = [str(p) for p in sorted((data_dir / "cmu-locomotion" / "locomotion").glob("*/*.bvh"))[::25]]
+    config = TrainConfig(holdout=0.1, validation_frames=200, segment_frames=3000, corpus_weights=(("cmu", 2.0),))
+    model, summary = train(bandai + cmu + [str(fixtures / "rigs" / "mixamo_walk.bvh")], config, show_progress=False)
+    kept = summary["corpora"]
+    assert set(kept) == {"bandai-namco-2", "cmu", "other"}
+    assert sum(c["kept_frames"] for c in kept.values()) < 3300  # the budget binds
+    # "other" (one small Mixamo take) keeps all it has; the rest is shared 1 : 2.
+    assert kept["other"]["kept_frames"] == kept["other"]["frames"]
+    ratio = kept["cmu"]["kept_frames"] / kept["bandai-namco-2"]["kept_frames"]
+    assert 1.6 < ratio < 2.4, kept
+    files = model.meta["provenance"]["train_files"] + model.meta["provenance"]["validation_files"]
+    assert {f["corpus"] for f in files} == {"bandai-namco-2", "cmu", "other"}
+    assert all(0.6 < f["leg_length_m"] < 1.0 for f in files)
+    assert not model.meta["licence_terms"]["commercial_use"] and model.meta["skeleton"]["names"][1] == "leftUpperLeg"
+    found = find_training_files(model, [str(data_dir), str(fixtures)])  # recursive: subject folders
+    assert len(found) == len(model.meta["provenance"]["train_files"])
+
+
+@pytest.mark.parametrize("corpus, pattern, step", [("bandai-namco-2", "bvh/*.bvh", 60), ("cmu-locomotion", "*/*/*.bvh", 60)])
+def test_retargeted_takes_go_through_the_sources_joints(data_dir, corpus, pattern, step):
+    """Every 60th take of each corpus: hips, knees, ankles, shoulders, elbows, wrists
+    and head of the canonical body within 1 cm of the source's, in its proportions."""
+    from gaitcast.models import canonical
+    from gaitcast.models.retarget import retarget
+
+    checked = ("hips", "leftLowerLeg", "rightLowerLeg", "leftFoot", "rightFoot", "leftUpperArm", "rightUpperArm",
+               "leftLowerArm", "rightLowerArm", "leftHand", "rightHand", "head")
+    paths = sorted((data_dir / corpus).glob(pattern))[::step]
+    assert len(paths) >= 10
+    for path in paths:
+        motion = read_bvh(path)
+        jm = detect_joint_map(motion.skeleton, str(path))
+        _, got = retarget(motion, jm).motion.forward_kinematics()
+        rot, pos = motion.forward_kinematics()
+        for name in checked:
+            err = np.linalg.norm(got[:, canonical.JOINTS.index(name)] - jm.positions(rot, pos, canonical.PART_OF[name]), axis=1).max()
+            assert err < 0.01, (path.name, name, err)

@@ -378,8 +378,8 @@ def test_live_skeleton_in_headless_chromium(stack, viewer, tmp_path):
 
         # Forward kinematics in JavaScript == the project's kernel; the body is
         # upright and its legs move.
-        left_foot, right_foot = joints.index("Foot_L"), joints.index("Foot_R")
-        head, hips = joints.index("Head"), skeleton.root
+        left_foot, right_foot = joints.index("leftFoot"), joints.index("rightFoot")
+        head, hips = joints.index("head"), skeleton.root
         strides = []
         deadline = time.monotonic() + 20
         while len(strides) < 20:

@@ -1,26 +1,35 @@
-"""The bundled default model: present, valid, and saying where it came from."""
+"""The bundled models: present, valid, on the canonical body, and saying where they came from."""
 
+import os
+
+import pytest
+
+from gaitcast.models import canonical
+from gaitcast.models.cmd_info import describe
 from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.samples import resolve_model
+from gaitcast.models.samples import BUNDLED_MODELS, resolve_model
 
 
-def test_default_model_loads_and_states_its_licence_and_provenance():
-    model = HierarchicalModel.load(resolve_model("default"))
-    assert model.meta["licence"].startswith("CC BY-NC 4.0") and "Bandai Namco Research Inc." in model.meta["licence"]
+@pytest.mark.parametrize("name", BUNDLED_MODELS)
+def test_a_bundled_model_loads_on_the_canonical_body_and_states_its_provenance(name):
+    model = HierarchicalModel.load(resolve_model(name))
+    assert model.meta["skeleton"]["names"] == list(canonical.JOINTS) and model.meta["humanoid"]["bones"] == list(canonical.JOINTS)
     assert {b for b, _ in model.meta["phases"]} >= {"walk", "turn-left", "turn-right", "run", "stand"}
     provenance = model.meta["provenance"]
     assert provenance["command"].startswith("gaitcast train") and len(provenance["train_files"]) > 600
-    assert all(len(f["sha256"]) == 64 for f in provenance["train_files"] + provenance["validation_files"])
-    assert model.meta["joint_map"]["scheme"] == "bandai-namco"
+    assert all(len(f["sha256"]) == 64 and f["corpus"] for f in provenance["train_files"] + provenance["validation_files"])
     assert model.meta["validation"]["chosen"] is not None
     assert model.meta["validation"]["k"]["chosen"]["k"] == model.meta["k_segments"] in (1, 2, 4, 8, 16)
-    assert model.num_states > 50_000
+    assert model.num_states > 40_000
+    assert os.path.getsize(resolve_model(name)) <= 16 * 2**20  # the project's limit for a tracked file
 
 
-def test_default_model_is_small_enough_to_bundle():
-    import os
-
-    assert os.path.getsize(resolve_model("default")) <= 20 * 2**20
+def test_the_default_model_may_ship_commercially_and_bandai_nc_may_not():
+    default, nc = describe(resolve_model("default")), describe(resolve_model("bandai-nc"))
+    assert default["commercial_use"] is True and default["corpora"] == {"cmu": 723}
+    assert any("mocap.cs.cmu.edu" in c for c in default["credits"])
+    assert nc["commercial_use"] is False and nc["licence"].startswith("CC BY-NC 4.0")
+    assert set(nc["corpora"]) == {"cmu", "bandai-namco-2"} and "Bandai Namco Research Inc." in nc["licence"]
 
 
 def test_other_model_paths_pass_through():

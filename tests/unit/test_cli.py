@@ -92,3 +92,15 @@ def test_every_listed_command_has_a_main():
 
     for name, (module, _) in COMMANDS.items():
         assert callable(getattr(importlib.import_module(module), "main", None)), name
+
+
+def test_info_names_the_body_licence_and_credits_of_a_bundled_model(capsys):
+    from gaitcast.cli import main
+
+    assert main(["info", "--model", "default"]) == 0
+    out = capsys.readouterr().out
+    assert "body: canonical (VRM 1.0 humanoid bones), 21 joints" in out
+    assert "commercial use allowed" in out and "credit: The data used in this project was obtained from mocap.cs.cmu.edu." in out
+    assert main(["info", "--model", "bandai-nc", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["commercial_use"] is False and set(info["corpora"]) == {"cmu", "bandai-namco-2"} and isinstance(info["files"], int)

@@ -17,6 +17,7 @@ from gaitcast.models.hmm import (
     forward_step,
     transition_matrix,
 )
+from gaitcast.models import canonical
 from gaitcast.models.model_file import load_model, save_model
 
 
@@ -41,7 +42,8 @@ def test_trained_model_has_walk_and_run_phases_and_the_licence(small_model):
     names = [tuple(p) for p in model.meta["phases"]]
     assert ("walk", "IC-LR") in names and ("run", "flight-1") in names
     assert summary["segments_per_phase"]["walk/IC-LR"] == 7
-    assert model.meta["licence"].startswith("CC BY-NC 4.0")
+    assert model.meta["licence"].startswith("CC BY-NC 4.0") and not model.meta["licence_terms"]["commercial_use"]
+    assert model.meta["skeleton"]["names"] == list(canonical.JOINTS) and model.meta["humanoid"]["bones"] == list(canonical.JOINTS)
     assert model.inconsistency() is None
 
 
@@ -181,3 +183,15 @@ def test_interpolated_pose_follows_the_mass(small_model):
     qa = quat.normalize(model.arrays["state_x"][a, :n_rot].astype(np.float64).reshape(-1, 4))
     qb = quat.align_hemisphere(quat.normalize(model.arrays["state_x"][b, :n_rot].astype(np.float64).reshape(-1, 4)), qa)
     np.testing.assert_allclose(est, quat.normalize(qa + qb), atol=1e-12)
+
+
+def test_a_model_from_before_the_canonical_body_fails_naming_the_rebuild(small_model, tmp_path):
+    model, _ = small_model
+    old = HierarchicalModel(dict(model.arrays), model.transitions, dict(model.meta, skeleton={"names": ["joint_Root", "Hips"] + [f"J{i}" for i in range(19)]}))
+    path = tmp_path / "old.gcm"
+    old.save(str(path))
+    with pytest.raises(ModelError, match=r"before gaitcast's canonical body.*gaitcast train --bvh .* -o old\.gcm.*gaitcast info"):
+        HierarchicalModel.load(str(path))
+    from gaitcast.models.cmd_info import describe
+
+    assert "before the canonical body" in describe(str(path))["body"]  # info still reads it

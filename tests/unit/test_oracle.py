@@ -83,3 +83,16 @@ def test_the_benchmark_script_reports_every_oracle(small_model, fixtures, projec
     report = json.loads(out.stdout)
     assert set(report["oracles"]) == set(KNOWLEDGE) and report["frames"] > 0
     assert report["oracles"]["body"]["mpjpe_cm"] == pytest.approx(0.0, abs=1e-3)  # the run is in its own database
+
+
+def test_a_wider_search_gives_the_same_blend_as_its_own():
+    """The baselines' grid reuses one 16-nearest search for every K."""
+    from gaitcast.models.evaluation import TakeData, WindowIndex, knn_features
+
+    rng = np.random.default_rng(3)
+    take = lambda n: TakeData("t", "l", rng.normal(size=(n, 9)), np.zeros(n), rng.normal(size=(n, 12)), None, None, None, None, np.zeros(n))  # noqa: E731
+    index = WindowIndex([take(400)], 4, np.ones(9))
+    y = rng.normal(size=(50, 9))
+    wide = index.nearest(y, 16)
+    for k in (4, 8, 16):
+        np.testing.assert_allclose(knn_features(index, y, k, 8, wide), knn_features(index, y, k, 8))

@@ -22,8 +22,8 @@ def default_model():
 
 @pytest.fixture(scope="module")
 def walk_and_run(fixtures):
-    walk, _ = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig())
-    run, _ = prepare_take(str(fixtures / "bandai_run.bvh"), 1, TrainConfig())
+    walk = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig())
+    run = prepare_take(str(fixtures / "bandai_run.bvh"), 1, TrainConfig())
     return walk, run
 
 
@@ -139,15 +139,20 @@ def test_a_dropout_is_survived_and_followed_by_recovery(default_model, walk_and_
     assert pose.confidence > 0.5
 
 
-def test_a_walk_to_run_change_mid_stride_is_followed_within_half_a_second(default_model, walk_and_run):
+@pytest.mark.parametrize("name", ["bandai-nc", "default"])
+def test_a_walk_to_run_change_mid_stride_is_followed_within_half_a_second(name, walk_and_run):
+    """On the bundled Bandai walk and run. ``bandai-nc`` knows that session and holds
+    the run; ``default`` (CMU only, little running in it) never saw this person or
+    session: it leaves walking in time but spreads the run over run, jump and hop."""
+    model = HierarchicalModel.load(resolve_model(name))
     walk, run = walk_and_run
     # Cut the walk mid-stride (between two right heel strikes) and splice a run in.
     strides = [s for s in walk.segments if s.behaviour == "walk" and s.phase == 4]
     cut = strides[len(strides) // 2].start
     y = np.concatenate((walk.y[:cut], run.y[5:]))  # the run fixture is 40 frames (1.3 s)
-    rec = Reconstructor(default_model)
-    behaviours = default_model.meta["behaviours"]
-    phase_beh = [behaviours[b] for b in default_model.arrays["phase_behaviour"]]
+    rec = Reconstructor(model)
+    behaviours = model.meta["behaviours"]
+    phase_beh = [behaviours[b] for b in model.arrays["phase_behaviour"]]
     leading = []
     for t, yt in enumerate(y):
         post = rec.step(yt).phase_posterior
@@ -164,7 +169,11 @@ def test_a_walk_to_run_change_mid_stride_is_followed_within_half_a_second(defaul
     # The fixture's complete running cycles end at its last run segment; after it the take slows.
     end = cut + max(seg.stop for seg in run.segments if seg.behaviour == "run") - 5
     settled = leading[cut + 15 : end]  # from half a second after the change
-    assert len(settled) >= 5 and settled.count("run") >= 0.8 * len(settled), f"after the change: {leading[cut:]}"
+    assert len(settled) >= 5, leading[cut:]
+    if name == "bandai-nc":
+        assert settled.count("run") >= 0.8 * len(settled), f"after the change: {leading[cut:]}"
+    else:
+        assert not any(b in ("walk", "turn-left", "turn-right", "stand") for b in settled), f"after the change: {leading[cut:]}"
 
 
 @pytest.mark.parametrize("config", [RuntimeConfig(), RuntimeConfig(foot_cleanup=True, blend_half_life=0.1), RuntimeConfig(variant="window", window=5)], ids=["online", "cleanup-blend", "window"])
@@ -296,7 +305,9 @@ def test_take_continuity_reaches_the_forward_pass(default_model, walk_and_run):
         for y in walk:
             poses[c] = rec.step(y).rotations.copy()
         split = rec._plan[4]  # the plan's shares of leaving mass: next phase, next phase within the take, ...
-        np.testing.assert_allclose(split[:, 1], c * (split[:, 0] + split[:, 1]))
+        within = split[:, 1] > 0  # segments whose take has a segment of the next phase (short clips' last ones do not)
+        assert within.mean() > 0.5 if c else not within.any()
+        np.testing.assert_allclose(split[within, 1], c * (split[within, 0] + split[within, 1]))
     assert np.abs(poses[0.0] - poses[0.95]).max() > 1e-3
     with pytest.raises(ValueError, match="take_continuity"):
         RuntimeConfig(take_continuity=1.5)

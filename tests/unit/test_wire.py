@@ -37,6 +37,19 @@ def test_v1_fixtures_decode_with_their_content(v1):
     assert status["state"] == "streaming" and status["output_rate_hz"] > 0
 
 
+def test_a_canonical_meta_names_its_humanoid_bones_and_an_older_one_none(v1):
+    from gaitcast.models import canonical
+
+    skeleton = Skeleton.from_meta(wire.decode(v1["meta_canonical"]))
+    assert skeleton.joints == list(canonical.JOINTS) == skeleton.humanoid and skeleton.joints[skeleton.root] == "hips"
+    assert abs(skeleton.offsets[0][0]) < 1e-9 and 0.7 < skeleton.offsets[0][1] < 1.1  # the root's rest: over the origin
+    assert Skeleton.from_meta(wire.decode(v1["meta"])).humanoid == []  # a daemon from before the canonical body
+    bad = wire.decode(v1["meta_canonical"])
+    bad.fields["humanoid"] = ["hips"]
+    with pytest.raises(ProtocolError, match="humanoid names"):
+        Skeleton.from_meta(bad)
+
+
 def test_minimal_and_future_messages(v1):
     minimal = wire.decode(v1["pose_minimal"])
     assert minimal["seq"] == wire.decode(v1["pose"])["seq"]

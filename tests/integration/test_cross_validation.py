@@ -1,0 +1,41 @@
+"""Cross-subject evaluation on real CMU takes: folds never score a person the fold's model saw."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from gaitcast.models.cross_validation import cross_validate
+from gaitcast.models.evaluation import EvalConfig
+from gaitcast.models.training import TrainConfig
+
+pytestmark = pytest.mark.data
+SUBJECTS = ("02", "03", "05", "06", "12")
+
+
+@pytest.fixture(scope="module")
+def report(data_dir):
+    root = data_dir / "cmu-locomotion" / "locomotion"
+    paths = [str(p) for s in SUBJECTS for p in sorted((root / s).glob("*.bvh"))]
+    return cross_validate(paths, "subjects", 2, TrainConfig(segment_frames=20_000), EvalConfig())
+
+
+def test_each_fold_scores_only_people_its_model_never_saw(report):
+    assert len(report["folds"]) == 2
+    for fold in report["folds"]:
+        assert fold["held_out"] and set(fold["held_out"]).isdisjoint(fold["trained_on"])
+        assert "none of them scored" in fold["baseline_choice"]["chosen_on"]
+    held = [g for f in report["folds"] for g in f["held_out"]]
+    assert sorted(held) == sorted(SUBJECTS)
+
+
+def test_the_report_has_every_person_and_behaviour_with_the_baselines_on_the_same_frames(report):
+    assert set(report["by_person"]) == set(SUBJECTS)
+    overall = report["overall"]
+    assert overall["model"]["frames"] == overall["knn_blend"]["frames"] == overall["mean_pose"]["frames"] > 0
+    assert sum(m["model"]["frames"] for m in report["by_person"].values()) == overall["model"]["frames"]
+    assert "walk" in report["by_behaviour"]
+    for method in ("model", "nearest_neighbour", "knn_blend", "mean_pose"):
+        assert 0 < overall[method]["mpjpe_cm"] < 30 and overall[method]["jitter"] > 0
+    json.dumps(report)  # the --json report
