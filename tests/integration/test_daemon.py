@@ -166,7 +166,7 @@ def test_meta_comes_with_every_subscription(stack):
                     assert out is not None
                     if isinstance(out, Message) and out.kind == "meta":
                         times.append(time.monotonic() - t0)
-                        assert out.fields["root"] == 1 and out.fields["v"] == wire.VERSION
+                        assert out.fields["root"] == 0 and out.fields["joints"][0] == "hips" and out.fields["v"] == wire.VERSION
                         break
     assert max(times) < 0.2, times  # the periodic copy alone: 0.5 s on average
 
