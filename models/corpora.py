@@ -60,13 +60,17 @@ FRAME_TIMES = {"pfnn-60hz": 1 / 60}
 (the CMU PFNN clips say 0.0667 s; they are 60 Hz: the data README)."""
 
 
+def _folders(path: str) -> list[str]:
+    """The folders a file is in, nearest first."""
+    return os.path.normpath(os.path.abspath(path)).split(os.sep)[-2::-1]
+
+
 def corpus_of(path: str, scheme: str = "") -> Corpus:
     """The corpus of a take: by a folder of its path named exactly as a known corpus
     (``bandai-namco-2/``, ``cmu/``, ``cmu-locomotion/``) and by its rig's joint-map
     scheme; where the two disagree, the more restrictive one (a licence is never
     guessed in the permissive direction)."""
-    folders = os.path.normpath(os.path.abspath(path)).split(os.sep)[:-1]
-    by_folder = next((_BY_FOLDER[f.lower()] for f in reversed(folders) if f.lower() in _BY_FOLDER), None)
+    by_folder = next((_BY_FOLDER[f.lower()] for f in _folders(path) if f.lower() in _BY_FOLDER), None)
     by_scheme = _BY_SCHEME.get(scheme)
     found = [c for c in (by_folder, by_scheme) if c is not None]
     if not found:
@@ -76,8 +80,7 @@ def corpus_of(path: str, scheme: str = "") -> Corpus:
 
 def frame_time_of(path: str) -> float | None:
     """The true frame time of a take whose folder is known to state a wrong one, else None."""
-    folders = os.path.normpath(os.path.abspath(path)).split(os.sep)[:-1]
-    return next((FRAME_TIMES[f] for f in reversed(folders) if f in FRAME_TIMES), None)
+    return next((FRAME_TIMES[f] for f in _folders(path) if f in FRAME_TIMES), None)
 
 
 def licence_of(names: set[str]) -> dict:

@@ -140,14 +140,15 @@ def cross_validate(
         return out
 
     people = sorted(members, key=lambda g: (len(g), g))
-    behaviours = sorted({_label(p, label_pattern) for p in ordered})
+    label = {p: _label(p, label_pattern) for p in ordered}
+    behaviours = sorted(set(label.values()))
     overall = merged(lambda p: True)
     report = {
         "protocol": f"cross-validation by {by}",
         "folds": fold_reports,
         "overall": overall,
         "by_person": {g: merged(lambda p, g=g: group[p] == g) for g in people},
-        "by_behaviour": {b: merged(lambda p, b=b: _label(p, label_pattern) == b) for b in behaviours},
+        "by_behaviour": {b: merged(lambda p, b=b: label[p] == b) for b in behaviours},
         "settings": {"by": by, "pattern": pattern or GROUPINGS[by], "folds": len(fold_groups), "noise": config.noise, "misalign_deg": config.misalign,
                      "segment_frames": train_config.segment_frames, "corpus_weights": dict(train_config.corpus_weights)},
     }
