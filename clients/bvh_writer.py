@@ -187,7 +187,9 @@ class BvhLayout:
                 out.append(f"{pad}JOINT {self.names[j]}")
                 channels = JOINT_CHANNELS
             out.append(f"{pad}{{")
-            out.append(f"{pad}\tOFFSET {vec(self.offsets[j])}")
+            # The ROOT's position channels carry its whole place: a zero OFFSET means
+            # the same to readers that add it and to those it replaces.
+            out.append(f"{pad}\tOFFSET {vec(self.offsets[j] if j != self.top else np.zeros(3))}")
             out.append(f"{pad}\tCHANNELS {len(channels)} {' '.join(channels)}")
             for c in self.children[j]:
                 emit(c, depth + 1)

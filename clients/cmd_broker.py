@@ -4,9 +4,12 @@ A ZeroMQ XSUB/XPUB forwarder. Its XSUB side connects to each daemon's publishing
 endpoint (a static list: ``--daemon`` per daemon, or ``--daemons FILE`` with one
 endpoint per line, ``#`` comments allowed); its XPUB side binds one endpoint for
 all clients. Subscriptions travel upstream, so a client subscribing to
-``gaitcast/`` at the broker gets every daemon's messages, and because both XPUB
-sockets (the daemons' and the broker's) pass on every subscription, each new client
-gets every daemon's ``meta`` at once. Messages are forwarded unchanged (the
+``gaitcast/`` at the broker gets every daemon's messages. The broker keeps the last
+``meta`` of every subject, and its XPUB is in manual mode: a client's subscription
+takes effect only when the broker applies it and then sends the kept ``meta`` of
+the subjects it matches, so at the broker too a client's first message of a
+subject is its ``meta`` (the subscription also travels on to the daemons, which
+answer with a fresh one). Messages are forwarded unchanged (the
 daemons' own timestamps, for aligning pedestrians across PCs). A slow client only
 loses its own messages (per-client queue of ``--send-hwm``).
 
@@ -111,7 +114,7 @@ class Broker:
         for s in (self.upstream, self.downstream):
             s.setsockopt(zmq.LINGER, 0)
         self.downstream.setsockopt(zmq.SNDHWM, send_hwm)
-        self.downstream.setsockopt(zmq.XPUB_VERBOSER, 1)  # every (un)subscription upstream: each client gets meta at once
+        self.downstream.setsockopt(zmq.XPUB_MANUAL, 1)  # every (un)subscription up, applied by pump()
         self.upstream.setsockopt(zmq.RCVHWM, send_hwm)
         self.upstream.setsockopt(zmq.RECONNECT_IVL, 100)
         self.upstream.setsockopt(zmq.RECONNECT_IVL_MAX, 2000)
@@ -132,6 +135,8 @@ class Broker:
         self.endpoint = self.downstream.getsockopt_string(zmq.LAST_ENDPOINT)
         self.forwarded = 0
         self.subscriptions = 0
+        self.metas: dict[bytes, list[bytes]] = {}
+        """The last ``meta`` message (its frames) of each subject's topic."""
         self._poller = zmq.Poller()
         self._poller.register(self.upstream, zmq.POLLIN)
         self._poller.register(self.downstream, zmq.POLLIN)
@@ -145,6 +150,9 @@ class Broker:
                         parts = self.upstream.recv_multipart(zmq.NOBLOCK, copy=False)
                     except zmq.Again:
                         break
+                    topic = parts[0].bytes
+                    if topic.endswith(b"/meta"):
+                        self.metas[topic] = [topic, parts[1].bytes]
                     self.downstream.send_multipart(parts, copy=False)
                     self.forwarded += 1
             else:
@@ -155,8 +163,13 @@ class Broker:
                         break
                     if msg[:1] == b"\x01":
                         self.subscriptions += 1
+                        self.downstream.setsockopt(zmq.SUBSCRIBE, msg[1:])
+                        for topic, parts in self.metas.items():
+                            if topic.startswith(msg[1:]):
+                                self.downstream.send_multipart(parts)
                     elif msg[:1] == b"\x00":
                         self.subscriptions = max(0, self.subscriptions - 1)
+                        self.downstream.setsockopt(zmq.UNSUBSCRIBE, msg[1:])
                     self.upstream.send(msg)
 
     def close(self) -> None:

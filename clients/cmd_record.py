@@ -1,14 +1,18 @@
 """``gaitcast record``: write a daemon's live pose stream to a BVH file.
 
     gaitcast record -o take.bvh [--endpoint tcp://127.0.0.1:5555 ...] [--subject ped07]
-                    [--duration S] [--frames N] [--timeout S] [--force] [--json]
+                    [--duration S] [--frames N] [--timeout S] [--origin] [--force] [--json]
     gaitcast record --recover take.bvh.partial [-o take.bvh]
 
 Stops at Ctrl-C or SIGTERM, after ``--duration`` seconds of motion (``S x rate``
 frames) or after ``--frames`` frames. The file is a BVH in centimetres, the
 topmost joint with position and ``Zrotation Xrotation Yrotation`` channels, the
 others rotations only, at the daemon's rate (``Frame Time`` 1/30 s); it imports
-in Blender (scale 0.01 for metres) and MotionBuilder. Without ``--subject`` the
+in Blender (scale 0.01 for metres) and MotionBuilder. The ROOT's OFFSET is zero and
+its position channels are the hips' world position, so readers that add the
+OFFSET to the channels and readers that let the channels replace it agree. The
+take is where the daemon's root is (which wanders with the walk: tens of metres);
+``--origin`` starts it at the origin facing +Z. Without ``--subject`` the
 first subject seen on the endpoints is recorded (and named).
 
 Nothing received is lost. While recording, every frame goes to ``<out>.partial``
@@ -35,6 +39,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import shutil
 import signal
@@ -69,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=positive_float, default=10.0, metavar="S",
                    help="give up when no frame arrives for S seconds, first frame included (default 10)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output (and a left-over .partial)")
+    p.add_argument("--origin", action="store_true",
+                   help="start the take at the origin facing +Z (the first frame's hips over (0, 0), heading 0; the whole take moved and turned with it)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--recover", metavar="PARTIAL", help="turn a .partial left by a recorder that died into the BVH (-o, default: PARTIAL without .partial)")
     return p
@@ -267,6 +274,8 @@ class Recorder:
         self.stop_reason = ""
         self.stop_asked = ""
         self.started_wall = 0.0
+        self.origin: tuple[float, float, float] | None = None
+        """``--origin``: the first frame's root x, z (metres) and heading (radians)."""
 
     def first(self, frame) -> None:
         from gaitcast.clients.bvh_writer import BvhLayout
@@ -318,7 +327,8 @@ class Recorder:
             log.warning("%d frame(s) lost before seq %d: repeated the last pose", frame.missed, frame.seq)
         f = frame.fields
         if self.limit is None or self.partial.frames + len(lines) < self.limit:
-            line = self.layout.motion_lines(frame.rotations, f["root_position"], f["heading"])[0]
+            position, heading = self._placed(f["root_position"], f["heading"])
+            line = self.layout.motion_lines(frame.rotations, position, heading)[0]
             lines.append(line)
             self.last_line = line
             self.received += 1
@@ -328,6 +338,19 @@ class Recorder:
             self.stop_asked = "frames" if self.args.frames and self.partial.frames >= self.args.frames else "duration"
             return False
         return True
+
+    def _placed(self, position: list[float], heading: float) -> tuple[list[float], float]:
+        """The root's position (metres) and heading (radians) as written: as
+        streamed, or with ``--origin`` relative to the first frame's place and
+        heading (height kept)."""
+        if not self.args.origin:
+            return position, heading
+        if self.origin is None:
+            self.origin = (position[0], position[2], heading)
+        x0, z0, h0 = self.origin
+        s, c = math.sin(-h0), math.cos(-h0)
+        dx, dz = position[0] - x0, position[2] - z0
+        return [c * dx + s * dz, position[1], -s * dx + c * dz], heading - h0
 
     def summary(self) -> dict[str, Any]:
         frames = self.partial.frames

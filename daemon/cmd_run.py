@@ -3,7 +3,10 @@
 Reads a 3-Space sensor, reconstructs the full-body pose at 30 Hz and publishes it
 as wire protocol v1 (``protocol/SPEC.md``) on ZeroMQ. Configuration: a TOML file
 (``--config``, see ``deploy/gaitcast.example.toml``) and the overrides below.
-``--check-config`` prints the effective configuration and exits (78 if invalid).
+``--check-config`` checks what start-up checks without taking anything (every
+mistake of the file, the endpoints' transport and address, the model, the CURVE
+key files, the recording folder; no socket is bound, so it can run beside the
+daemon), then prints the effective configuration and exits (78 if invalid).
 SIGTERM or SIGINT stops it within a second.
 """
 
@@ -16,7 +19,7 @@ import signal
 import sys
 
 from gaitcast.argtypes import positive_float
-from gaitcast.daemon.config import load_config, to_toml
+from gaitcast.daemon.config import check_resources, load_config, to_toml
 from gaitcast.daemon.sensor import FIRMWARE_CHOICES
 from gaitcast.daemon.service import Daemon
 
@@ -33,7 +36,8 @@ def build_parser(prog: str = "gaitcast run") -> argparse.ArgumentParser:
     p.add_argument("--rate", type=positive_float, help="sensor's native rate, Hz (overrides sensor.rate_hz)")
     p.add_argument("--firmware", choices=FIRMWARE_CHOICES, help="sensor protocol generation (overrides sensor.firmware; default auto)")
     p.add_argument("--control", help="control channel endpoint, '' for none (overrides control.bind)")
-    p.add_argument("--check-config", action="store_true", help="print the effective configuration (TOML, or JSON with --json) and exit")
+    p.add_argument("--vmc", action="append", metavar="HOST:PORT", help="also send the poses as VMC to this receiver; repeat for several (overrides vmc.to)")
+    p.add_argument("--check-config", action="store_true", help="check the configuration as start-up would, without binding or opening anything; print it (TOML, or JSON with --json) and exit")
     p.add_argument("--json", action="store_true", help="with --check-config: JSON instead of TOML")
     p.add_argument("--duration", type=positive_float, help="stop after this many seconds (tests, benchmarks)")
     return p
@@ -44,6 +48,7 @@ def overrides(args: argparse.Namespace) -> dict:
     pairs = {
         "sensor.url": args.serial_url, "model.path": args.model, "subject": args.subject, "publish.bind": args.bind,
         "sensor.rate_hz": args.rate, "sensor.firmware": args.firmware, "control.bind": args.control,
+        "vmc.to": args.vmc,
     }
     return {k: v for k, v in pairs.items() if v is not None}
 
@@ -52,6 +57,7 @@ def main(argv: list[str] | None = None, prog: str = "gaitcast run") -> int:
     args = build_parser(prog).parse_args(argv)
     config = load_config(args.config, overrides(args))
     if args.check_config:
+        check_resources(config, str(args.config) if args.config else "config")
         print(json.dumps(config.as_dict(), indent=2) if args.json else to_toml(config), end="" if not args.json else "\n")
         return 0
     daemon = Daemon(config)

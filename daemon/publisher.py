@@ -1,9 +1,13 @@
 """The daemon's ZeroMQ side: one XPUB socket, wire protocol v1.
 
 XPUB rather than PUB because it hears subscriptions: every new subscription gets
-the ``meta`` message at once (``XPUB_VERBOSER`` passes each subscribe and
-unsubscribe up, not only a topic's first), so a late joiner never waits for the
-once-a-second copy.
+the ``meta`` message at once, so a late joiner never waits for the once-a-second
+copy. The socket is in ``XPUB_MANUAL`` mode: a subscription takes effect only when
+:meth:`Publisher.poll_subscriptions` applies it, and that call sends ``meta`` right
+after, from the thread that sends the poses, so a new subscriber's first message
+is always the ``meta`` (in automatic mode libzmq starts delivering on its I/O
+thread as soon as the subscription arrives, and a pose could overtake the meta).
+Manual mode passes every subscribe and unsubscribe up, duplicates included.
 
 Never blocking on a slow subscriber is ZeroMQ's PUB behaviour: each subscriber has
 its own queue of ``send_hwm`` messages, and when a queue is full the messages for
@@ -66,7 +70,7 @@ class Publisher:
         self.socket = self._ctx.socket(zmq.XPUB)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.SNDHWM, send_hwm)
-        self.socket.setsockopt(zmq.XPUB_VERBOSER, 1)
+        self.socket.setsockopt(zmq.XPUB_MANUAL, 1)
         self.endpoints: list[str] = []
         if curve_secret:
             from gaitcast.protocol.security import make_server
@@ -85,8 +89,10 @@ class Publisher:
             raise bind_error(f"cannot bind {endpoint}", e) from None
 
     def poll_subscriptions(self) -> int:
-        """Read subscription messages (never blocks); send ``meta`` if any arrived.
-        Returns how many new subscriptions were heard."""
+        """Read subscription messages (never blocks), apply each (manual mode: it
+        applies to the subscriber it came from), then send ``meta`` if any was new,
+        before any other message can reach the new subscriber. Returns how many new
+        subscriptions were heard."""
         new = 0
         while True:
             try:
@@ -96,9 +102,11 @@ class Publisher:
             if not msg:
                 continue
             if msg[0] == 1:
+                self.socket.setsockopt(zmq.SUBSCRIBE, msg[1:])
                 new += 1
                 self.subscriptions += 1
             elif msg[0] == 0:
+                self.socket.setsockopt(zmq.UNSUBSCRIBE, msg[1:])
                 self.subscriptions = max(0, self.subscriptions - 1)
         if new:
             self.send_meta()

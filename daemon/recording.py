@@ -91,10 +91,12 @@ MAX_HEADER_JSON = 1 << 20
 
 
 class RecordingError(GaitcastError, OSError):
-    """A recording cannot be created (its folder or file cannot be written; exit 73,
-    EX_CANTCREAT)."""
+    """A recording cannot be created (its folder or file cannot be written): the
+    ``record.directory`` the configuration names is unusable, exit 78 like every
+    path an option or the configuration names (it never ends the daemon: the
+    control channel's ``record-start`` replies with it, ``[record] enabled`` logs it)."""
 
-    exit_code = 73
+    exit_code = 78
 
 
 @dataclass(frozen=True)

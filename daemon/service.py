@@ -36,7 +36,8 @@ from gaitcast.models.hmm import HierarchicalModel
 from gaitcast.models.runtime import phase_names
 from gaitcast.models.samples import resolve_model
 from gaitcast.protocol import wire
-from gaitcast.protocol.wire import pack_floats
+from gaitcast.protocol.vmc import VmcSender, parse_target
+from gaitcast.protocol.wire import FLAG_NO_SAMPLES, pack_floats
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,13 @@ def meta_fields(model: HierarchicalModel, model_spec: str, subject: str, session
         "humanoid": list(model.meta.get("humanoid", {}).get("bones", [])),
         **{k: wire.FIELDS["meta"][k] for k in ("axes", "rotation", "root_delta_frame")},
     }
+
+
+def _vmc_target(text: str) -> tuple[str, int]:
+    try:
+        return parse_target(text)
+    except ValueError as e:
+        raise ConfigError(f"vmc.to: {e}") from None
 
 
 def pose_fields(frame: Frame, session: str, realtime_offset: int) -> dict[str, Any]:
@@ -156,6 +164,8 @@ class Daemon:
         self.recording_error = ""
         """Why the last :meth:`start_recording` failed ("" if it did not)."""
         self.control: ControlServer | None = None
+        self.vmc: VmcSender | None = None
+        """``[vmc] to``: the poses as VMC bundles too."""
         self.model_spec = config.model.path
         """The model file in use (``reload-model`` changes it)."""
         self._rates = (0.0, 0.0)  # input and output rates at the last status
@@ -195,6 +205,10 @@ class Daemon:
         self.publisher = Publisher(cfg.subject, cfg.publish.bind, meta, cfg.publish.send_hwm, curve_secret=secret)
         for endpoint in self.publisher.endpoints:
             log.info("publishing gaitcast/%s/ on %s", cfg.subject, endpoint)
+        if cfg.vmc.to:
+            self.vmc = VmcSender([_vmc_target(t) for t in cfg.vmc.to])
+            self.vmc.use(meta)
+            log.info("sending VMC to %s", ", ".join(cfg.vmc.to))
         if cfg.control.bind:
             self.control = ControlServer(cfg.control.bind, self._control_handlers(), curve_secret=secret)
             log.info("control channel on %s", self.control.endpoint)
@@ -253,6 +267,8 @@ class Daemon:
         meta["sensor_serial"] = self.publisher.meta.get("sensor_serial", "")
         self.publisher.meta = meta
         self.publisher.send_meta()
+        if self.vmc is not None:
+            self.vmc.use(meta)
         if self.recording is not None:  # a replay runs one model per file: continue in a new one
             self.stop_recording()
             self.start_recording()
@@ -323,7 +339,7 @@ class Daemon:
                 if sensor.info is not None and pub.meta["sensor_serial"] != sensor.info.serial:
                     pub.meta["sensor_serial"] = sensor.info.serial
                     pub.send_meta()
-                log.info("sensor %s%s", state.value, f": {sensor.last_error}" if sensor.last_error else "")
+                log.info("sensor %s%s", state.value, f": {sensor.last_error}" if sensor.last_error and state.value != "streaming" else "")
             if now >= next_status:
                 counters = sensor.counters
                 span = max(now - last[0], 1e-9)
@@ -362,6 +378,9 @@ class Daemon:
         self.inference_ms.add(frame.inference_ns / 1e6)
         if self.config.publish.imu:
             self.publisher.send("imu", imu_fields(frame))
+        if self.vmc is not None:
+            pose = frame.pose
+            self.vmc.send(pose.rotations, pose.root_position, pose.heading, not frame.flags & FLAG_NO_SAMPLES)
         self.frames += 1
 
     def status(self) -> dict[str, Any]:
@@ -392,6 +411,7 @@ class Daemon:
             "latency_ms_p99": round(lat[1], 3),
             "subscribers": self.publisher.subscriptions,
             "last_error": self.sensor.last_error or "",
+            "vmc_send_errors": self.vmc.send_errors if self.vmc is not None else 0,
             **self._recording_status(),
         }
 
@@ -411,6 +431,9 @@ class Daemon:
         if self.control is not None:
             self.control.close()
             self.control = None
+        if self.vmc is not None:
+            self.vmc.close()
+            self.vmc = None
         if self._authenticator is not None:
             self._authenticator.stop()
             self._authenticator = None

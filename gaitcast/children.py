@@ -11,7 +11,7 @@ import sys
 import tempfile
 import time
 
-from gaitcast.errors import GaitcastError
+from gaitcast.errors import ChildError
 
 
 class Child:
@@ -31,8 +31,8 @@ class Child:
 
     Raises
     ------
-    GaitcastError
-        It exited or stayed silent; the message carries the end of its stderr.
+    ChildError
+        It exited or stayed silent (:meth:`failure`).
     """
 
     def __init__(self, name: str, args: list[str], timeout: float = 120.0, env: dict[str, str] | None = None) -> None:
@@ -55,8 +55,22 @@ class Child:
             self.stop()
             raise
         if not self.line:
+            error = self.failure("did not start")  # before stop(): its SIGTERM is not the child's exit code
             self.stop()
-            raise GaitcastError(f"gaitcast {name} did not start:\n{self.tail()}")
+            raise error
+
+    def failure(self, what: str) -> ChildError:
+        """The error to raise for this child having ``what`` (exited, did not
+        start): its own one-line error and exit code when it ended on one, else the
+        end of its stderr (exit 1)."""
+        code = self.process.poll()
+        tail = self.tail()
+        lines = tail.strip().splitlines()
+        own = f"gaitcast {self.name}: error: "
+        if code is not None and code > 1 and lines and lines[-1].startswith(own):
+            return ChildError(f"gaitcast {self.name}: {lines[-1][len(own):]}", code)
+        status = f" ({code})" if code is not None else ""
+        return ChildError(f"gaitcast {self.name} {what}{status}:\n{tail}", code or 1)
 
     @property
     def address(self) -> str:

@@ -3,7 +3,8 @@
 Sub-commands are imported only when run, so ``gaitcast tap`` (later) does not pay
 for numba. Each sub-command module has ``main(argv=None) -> int``. Only this module
 configures logging; errors derived from :class:`GaitcastError` become one line on
-stderr and the error's exit code, never a traceback.
+stderr per problem and the error's exit code (one per kind of error, the same in
+every command: README, "Exit codes"; :mod:`gaitcast.errors`), never a traceback.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("gaitcast.cmd_demo", "emulator -> daemon -> viewer on the bundled model and take"),
     "replay": ("gaitcast.daemon.cmd_replay", "feed a recording of raw sensor samples through the pipeline again"),
     "broker": ("gaitcast.clients.cmd_broker", "one address for every daemon: a ZeroMQ XSUB/XPUB proxy"),
+    "vmc": ("gaitcast.clients.cmd_vmc", "daemons' poses as VMC (OSC over UDP) for Unity, Unreal, Blender and avatar apps"),
+    "lsl": ("gaitcast.clients.cmd_lsl", "Lab Streaming Layer outlets of daemons' poses (one per subject, type MoCap)"),
     "control": ("gaitcast.clients.cmd_control", "ask a daemon for its status, reset its heading, record, reload its model"),
     "keys": ("gaitcast.clients.cmd_keys", "make CURVE key pairs for daemons and clients"),
 }
@@ -91,7 +94,10 @@ def run_command(name: str, rest: list[str]) -> int:
     try:
         return int(module.main(rest))
     except GaitcastError as e:
-        print(f"gaitcast {name}: error: {e}", file=sys.stderr)
+        # One line per problem (a config file's mistakes come together), each a whole
+        # message: a journal or a grep shows every one with its command.
+        for line in str(e).splitlines() or [type(e).__name__]:
+            print(f"gaitcast {name}: error: {line}", file=sys.stderr)
         return e.exit_code
     except BrokenPipeError:
         # Output piped into `head` and closed: not an error of ours.

@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
                 while not stop and (args.duration is None or time.monotonic() - start < args.duration):
                     if any(c.process.poll() is not None for c in children):
                         dead = next(c for c in children if c.process.poll() is not None)
-                        raise GaitcastError(f"gaitcast {dead.name} exited ({dead.process.returncode}):\n{dead.tail()}")
+                        raise dead.failure("exited")
                     out = sub.receive(timeout=0.2)
                     if not isinstance(out, PoseFrame):
                         continue

@@ -56,10 +56,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"--corpus-weight {item!r}: NAME=WEIGHT with NAME one of {', '.join(CORPORA)} and the weight at least 0 (0 leaves the corpus out)")
     paths = expand_bvh(args.bvh)
     command = "gaitcast train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[2:]))
-    try:
-        model, summary = train(paths, TrainConfig(holdout=args.holdout, seed=args.seed, misalign_deg=args.misalign, segment_frames=args.segment_frames, corpus_weights=tuple(weights)), command=command, show_progress=not args.json)
-    except ValueError as e:
-        raise ConfigError(str(e)) from None
+    # No re-wrapping here: a bad take is train's DataError (65), as in every command that reads BVH.
+    model, summary = train(paths, TrainConfig(holdout=args.holdout, seed=args.seed, misalign_deg=args.misalign, segment_frames=args.segment_frames, corpus_weights=tuple(weights)), command=command, show_progress=not args.json)
     digest = model.save(args.output)
     summary.update(model=args.output, sha256=digest, size_mb=round(os.path.getsize(args.output) / 2**20, 2), licence=model.meta["licence"])
     if args.json:

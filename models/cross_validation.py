@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 from dataclasses import replace
 
-from gaitcast.errors import DataError
+from gaitcast.errors import ConfigError, DataError
 from gaitcast.models.corpora import SUBJECT_PATTERN, behaviour_of, corpus_of, subject_of
 from gaitcast.models.evaluation import BASELINES, EvalConfig, evaluate, label_of, merge
 from gaitcast.models.progress import progress
@@ -47,7 +47,7 @@ def make_folds(groups: dict[str, list[str]], n: int) -> list[list[str]]:
     first into the smallest fold; ties by name: deterministic). Returns each fold's
     group names."""
     if n < 2:
-        raise DataError(f"{n} folds: cross-validation needs at least 2")
+        raise ConfigError(f"{n} folds: cross-validation needs at least 2")
     if len(groups) < n:
         raise DataError(f"{len(groups)} groups ({', '.join(sorted(groups))}) cannot make {n} folds")
     folds: list[list[str]] = [[] for _ in range(n)]
@@ -93,7 +93,7 @@ def cross_validate(
         the settings.
     """
     if by not in GROUPINGS:
-        raise DataError(f"--cross-validate {by!r}: one of {', '.join(GROUPINGS)}")
+        raise ConfigError(f"--cross-validate {by!r}: one of {', '.join(GROUPINGS)}")
     ordered = order_paths(paths)
     missing = [p for p in ordered if by != "corpora" and group_of(p, by, pattern) is None]  # a corpus always is one
     if missing:

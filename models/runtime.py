@@ -209,6 +209,9 @@ class RootMotion:
         self.columns = columns
         self.heading_filter = HeadingFilter(heading_gain)
         self.position = np.zeros(3)
+        self.delta = np.zeros(3)
+        """The last step's displacement (forward, left, up), metres, in the heading
+        before it; from the anchor on the first step after :meth:`reset`."""
         self.reset(None, 0.0)
 
     def reset(self, position: np.ndarray | None, heading: float) -> None:
@@ -222,8 +225,9 @@ class RootMotion:
     def step(self, x: np.ndarray, sensor_yaw: float) -> None:
         """Advance by one frame's pose features ``x`` (X,) and the sensor's yaw (NaN: none)."""
         col = self.columns
+        s, c = np.sin(self.heading), np.cos(self.heading)
+        x0, y0, z0 = self.position
         if not self._first:
-            s, c = np.sin(self.heading), np.cos(self.heading)
             forward, left = float(x[col.root_delta]), float(x[col.root_delta + 1])
             self.position[0] += s * forward + c * left
             self.position[2] += c * forward - s * left
@@ -236,6 +240,13 @@ class RootMotion:
             self.heading = self.heading_filter.step(float(x[col.yaw_delta]), float("nan"), 0.0, 0.0)
         self.yaw_delta = self.heading - before
         self.position[1] = x[col.root_height]
+        # The displacement actually made, so that integrating the deltas gives
+        # root_position exactly (the predicted vertical delta and the predicted
+        # height disagree by millimetres a frame).
+        dx, dz = self.position[0] - x0, self.position[2] - z0
+        self.delta[0] = s * dx + c * dz
+        self.delta[1] = c * dx - s * dz
+        self.delta[2] = self.position[1] - y0
 
 
 @dataclass(frozen=True)
@@ -359,7 +370,8 @@ class Pose:
         Local joint rotations, w-first; the hips' is heading-free (add ``heading``).
     root_delta : ndarray, shape (3,)
         Hips displacement since the last frame in the last frame's heading frame
-        (forward, left, up), metres.
+        (forward, left, up), metres: exactly the change of ``root_position``
+        (after a reset, the change from the anchor).
     yaw_delta : float
         Heading change since the last frame, radians, positive turning left: the
         model's, plus the correction from the sensor's yaw (so that integrating
@@ -692,8 +704,7 @@ class Reconstructor:
 
     def _root_motion(self, sensor_yaw: float) -> None:
         self._root.step(self._out, sensor_yaw)
-        d = self.columns.root_delta
-        self._root_delta[:] = self._out[d : d + 3]
+        self._root_delta[:] = self._root.delta
         half = 0.5 * self._root.heading
         self._root_rot[0], self._root_rot[2] = np.cos(half), np.sin(half)  # about +Y
 

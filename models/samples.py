@@ -7,7 +7,7 @@ import os
 from importlib import resources
 from pathlib import Path
 
-from gaitcast.errors import ConfigError
+from gaitcast.errors import ConfigError, DataError
 
 PREFIX = "sample:"
 
@@ -50,13 +50,21 @@ def resolve_bvh(spec: str) -> str:
 def expand_bvh(specs: list[str]) -> list[str]:
     """Take paths from command-line ``--bvh`` arguments: each a BVH file, a bundled
     ``sample:NAME``, or a folder, which stands for every ``.bvh`` file below it (a
-    corpus with a folder per subject), in sorted order."""
+    corpus with a folder per subject), in sorted order.
+
+    Raises
+    ------
+    DataError
+        A folder holds no ``.bvh`` file (exit 65, as a missing file is).
+    ConfigError
+        ``sample:NAME`` names no bundled sample.
+    """
     out = []
     for spec in specs:
         if os.path.isdir(spec):
             found = sorted(os.path.join(root, f) for root, _, files in os.walk(spec) for f in files if f.lower().endswith(".bvh"))
             if not found:
-                raise ConfigError(f"{spec}: a folder with no .bvh file in or below it")
+                raise DataError(f"{spec}: a folder with no .bvh file in or below it")
             out += found
         else:
             out.append(resolve_bvh(spec))

@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from gaitcast import __version__
+from gaitcast.errors import ConfigError, DataError
 from gaitcast.models import canonical, quat
 from gaitcast.models.contacts import ContactThresholds
 from gaitcast.models.corpora import corpus_of, licence_of
@@ -307,7 +308,7 @@ def _renormalise(x: np.ndarray, n_rot: int) -> np.ndarray:
 def split_takes(paths: list[str], fraction: float, seed: int) -> tuple[list[str], list[str]]:
     """Training and validation takes, held out by take (seeded, reproducible)."""
     if not 0.0 <= fraction < 1.0:
-        raise ValueError(f"holdout fraction {fraction} must be in [0, 1)")
+        raise ConfigError(f"holdout fraction {fraction} must be in [0, 1)")
     order = np.random.default_rng(seed).permutation(len(paths))
     n_val = int(round(fraction * len(paths)))
     val = set(order[:n_val].tolist())
@@ -464,7 +465,7 @@ def fit(prepared: list[Take], config: TrainConfig, command: str = "") -> tuple[H
     takes = [t for t in prepared if t.path not in val_set]
     val_takes = [t for t in prepared if t.path in val_set]
     if not takes or not any(t.segments for t in takes):
-        raise ValueError("no phase segments in the training takes: nothing to learn")
+        raise DataError("no phase segments in the training takes: nothing to learn")
     takes, budget = select_segments(takes, config.segment_frames, weights, config.seed)
     model = build_model(takes, config)
     validation = choose_parameters(model, val_takes, config.validation_frames) if val_takes else {"grid": [], "chosen": None, "frames": 0}

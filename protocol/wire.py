@@ -173,6 +173,7 @@ FIELDS: dict[str, dict[str, Any]] = {
         "recording_path": "",
         "recorded_samples": 0,
         "recording_error": "",
+        "vmc_send_errors": 0,
     },
 }
 

@@ -258,3 +258,68 @@ def rest_motion() -> Motion:
 def motion_factory():
     """``make_motion(frames, rate, hips_position, hips_rotation)``."""
     return make_motion
+
+
+# --- Node.js packages of the tests that run a JS program -------------------------
+
+
+def _npm_install(folder: Path, target: Path, load_check: str, npm: str, node: str) -> None:
+    """``npm ci`` of ``folder``'s lock file into ``target`` (built aside, then renamed)."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    build = Path(tempfile.mkdtemp(dir=target.parent, prefix=f"{target.name}.building."))
+    try:
+        for name in ("package.json", "package-lock.json"):
+            shutil.copy2(folder / name, build / name)
+        # No install scripts and no optional (native) packages: nothing but the
+        # registry's tarballs is fetched, nothing is compiled.
+        r = subprocess.run([npm, "ci", "--no-audit", "--no-fund", "--omit=optional", "--ignore-scripts"],
+                           cwd=build, capture_output=True, text=True, timeout=600)
+        if r.returncode != 0:
+            pytest.fail(f"npm ci in a copy of {folder} failed ({r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}")
+        if subprocess.run([node, "-e", load_check], cwd=build, capture_output=True, timeout=60).returncode != 0:
+            pytest.fail(f"npm ci of {folder} succeeded but its packages do not load (no prebuilt addon for this platform?):\n{r.stderr[-4000:]}")
+        if target.exists():
+            shutil.rmtree(target)
+        os.rename(build, target)
+    finally:
+        if build.exists():
+            shutil.rmtree(build, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def npm_modules():
+    """``npm_modules(folder, load_check) -> node_modules``: ``folder``'s npm packages
+    installed with ``npm ci`` from its lock file, once per lock-file hash, node
+    version and platform, into ``~/.cache/gaitcast/npm/<key>/`` (``$XDG_CACHE_HOME``
+    if set), and reused while ``load_check`` (a ``node -e`` script) still runs there."""
+    import fcntl
+    import hashlib
+    import platform
+    import shutil
+    import subprocess
+
+    node, npm = shutil.which("node"), shutil.which("npm")
+
+    def install(folder: Path, load_check: str) -> Path:
+        if node is None or npm is None:
+            pytest.fail(f"needs node and npm on PATH (node: {node or 'not found'}, npm: {npm or 'not found'})")
+        version = subprocess.run([node, "--version"], capture_output=True, text=True, timeout=30, check=True).stdout.strip()
+        digest = hashlib.sha256()
+        for name in ("package.json", "package-lock.json"):
+            digest.update((folder / name).read_bytes())
+        digest.update(f"{version} {platform.system()} {platform.machine()}".encode())
+        root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "gaitcast" / "npm"
+        root.mkdir(parents=True, exist_ok=True)
+        target = root / digest.hexdigest()[:16]
+        with open(root / f"{target.name}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # one install at a time per key (parallel runs)
+            loads = (target / "node_modules").is_dir() and subprocess.run(
+                [node, "-e", load_check], cwd=target, capture_output=True, timeout=60).returncode == 0
+            if not loads:
+                _npm_install(folder, target, load_check, npm, node)
+        return target / "node_modules"
+
+    return install

@@ -91,7 +91,9 @@ function decodeMessage(frames) {
   const [subject, kind] = parts;
   let fields;
   try {
-    fields = decode(frames[1]); // throws on garbage, truncation or trailing bytes
+    // 64-bit integers (the ns timestamps: 1.8e18 > 2^53) as BigInt, exact; a
+    // plain decode would round them to a double (a few hundred ns off).
+    fields = decode(frames[1], { useBigInt64: true }); // throws on garbage, truncation or trailing bytes
   } catch (e) {
     throw new BadMessage(`${kind} payload is not msgpack: ${e.message}`);
   }
@@ -232,7 +234,7 @@ function pose(subject, f, src) {
     rootPosition: vec(f.root_position, 3),    // hips position [x, y, z], metres, Y up
     heading: num(f.heading, 0),               // yaw about +Y, radians
     contacts: vec(f.contacts, 2),             // left, right foot contact probability
-    tCaptureNs: num(f.t_capture_ns, 0),       // wall clock ns (a double: ~200 ns resolution)
+    tCaptureNs: ns(f.t_capture_ns),           // wall clock ns, a BigInt (exact; 0n if absent)
     rotations,                                // Float32Array, 4 per joint: w, x, y, z (local)
     posterior: f.posterior instanceof Uint8Array ? floats(f.posterior, "posterior") : new Float32Array(0),
     skeleton,
@@ -240,6 +242,9 @@ function pose(subject, f, src) {
 }
 
 const num = (x, dflt) => (typeof x === "number" ? x : dflt);
+// A timestamp in ns as a BigInt, whichever way msgpack encoded it (small values
+// come as plain numbers, 64-bit ones as BigInt).
+const ns = (x) => (typeof x === "bigint" ? x : Number.isInteger(x) ? BigInt(x) : 0n);
 const vec = (x, n) => (Array.isArray(x) && x.length === n && x.every((v) => typeof v === "number") ? x : new Array(n).fill(0));
 
 // --- output ---------------------------------------------------------------
@@ -259,8 +264,9 @@ function printFrame(fr, opts) {
     console.log(JSON.stringify({
       kind: "pose", subject: fr.subject, session: fr.session, seq: fr.seq, missed: fr.missed,
       phase: fr.phase, phase_name: fr.phaseName, confidence: fr.confidence, flags: fr.flags,
-      root_position: fr.rootPosition, heading: fr.heading, contacts: fr.contacts, t_capture_ns: fr.tCaptureNs,
-      latency_ms: fr.tCaptureNs ? Date.now() - fr.tCaptureNs / 1e6 : null, rotations: rot,
+      // JSON has no 64-bit integers either: the timestamp as a decimal string, exact.
+      root_position: fr.rootPosition, heading: fr.heading, contacts: fr.contacts, t_capture_ns: String(fr.tCaptureNs),
+      latency_ms: fr.tCaptureNs ? Number(BigInt(Date.now()) * 1000000n - fr.tCaptureNs) / 1e6 : null, rotations: rot,
     }));
     return;
   }

@@ -8,18 +8,23 @@
 // yaw(heading) * rot[root]; joints above the root sit there with no rotation; every
 // other joint: R = R[parent] * rot[j], P = P[parent] + R[parent] (offset[j]).
 //
-// For tests: window.gaitcastViewer = {frames, lastSeq, connected}; the element
-// #frames shows the number of poses drawn.
+// For tests: window.gaitcastViewer = {frames, lastSeq, connected, rate}; the element
+// #frames shows the number of poses drawn, #rate the stream's rate: its poses' seq
+// against their t_sensor (the sensor's clock), never the page's clock or how many
+// poses this page drew (a page that draws slowly, or a headless browser whose
+// virtual clock runs ahead of the poses, still shows the daemon's true rate);
+// #legend which colour is which side.
 "use strict";
 
 (function () {
   const STALE_MS = 2000;
   const TRAIL = 120;
+  const RATE_WINDOW_S = 1.0;  // of sensor time
   const NEAR = 0.05;
   const FOV = 50 * Math.PI / 180;
   const DEFAULT_CAMERA = { yaw: 1.15, pitch: 0.2, distance: 3.6 };
 
-  const viewer = { frames: 0, lastSeq: -1, connected: false };
+  const viewer = { frames: 0, lastSeq: -1, connected: false, rate: 0 };
   window.gaitcastViewer = viewer;
   // For tests: each subject's last drawn pose message and its joints' world positions.
   viewer.snapshot = function () {
@@ -37,14 +42,13 @@
   const connectionEl = document.getElementById("connection");
   const subjectsEl = document.getElementById("subjects");
 
-  // subject id -> {meta, pose, drawnPose, status, received, card, trail, world, folded, side}
+  // subject id -> {meta, pose, drawnPose, status, received, card, trail, world, folded, side, rateWindow}
   const subjects = new Map();
   // target: the point it orbits (the subjects' mean root, smoothed); spread: how
   // far the farthest subject is from it (the camera backs off to keep all in view).
   const camera = { ...DEFAULT_CAMERA, target: null, spread: 0 };
   let redrawQueued = false;
   let lastFrameTime = performance.now();
-  const drawTimes = [];
 
   // --- quaternions (w, x, y, z) and vectors -------------------------------
 
@@ -175,6 +179,18 @@
   // --- drawing ----------------------------------------------------------------
 
   const COLOURS = { left: "#5aa9ff", right: "#ff9a4d", centre: "#e6e9ef" };
+  // The legend's swatches take their colours from here: one definition.
+  document.querySelectorAll("#legend [data-side]").forEach(function (swatch) {
+    swatch.style.backgroundColor = COLOURS[swatch.dataset.side];
+  });
+
+  // One subject's stream rate, poses per second of its sensor's clock, over the
+  // last RATE_WINDOW_S of t_sensor: seq counts the poses the page was not sent too.
+  function streamRate(s) {
+    const w = s.rateWindow, n = w.length;
+    if (n < 2 || !(w[n - 1].t > w[0].t)) return 0;
+    return (w[n - 1].seq - w[0].seq) / (w[n - 1].t - w[0].t);
+  }
 
   function drawGrid(view) {
     const t = camera.target || [0, 0, 0];
@@ -337,12 +353,13 @@
         s.drawnPose = s.pose;
         viewer.frames += 1;
         viewer.lastSeq = s.pose.seq;
-        drawTimes.push(now);
       }
     }
-    while (drawTimes.length && now - drawTimes[0] > 1000) drawTimes.shift();
+    let rate = 0;
+    for (const s of live) rate += streamRate(s);
+    viewer.rate = rate;
     framesEl.textContent = String(viewer.frames);
-    rateEl.textContent = String(drawTimes.length);
+    rateEl.textContent = rate.toFixed(rate >= 10 ? 0 : 1);
     updateCards(wall);
   }
 
@@ -414,7 +431,7 @@
   function entry(id) {
     let s = subjects.get(id);
     if (!s) {
-      s = { id: id, meta: null, info: null, pose: null, drawnPose: null, status: null, received: 0, missed: 0, card: null, trail: [], world: null };
+      s = { id: id, meta: null, info: null, pose: null, drawnPose: null, status: null, received: 0, missed: 0, card: null, trail: [], world: null, rateWindow: [] };
       subjects.set(id, s);
     }
     return s;
@@ -431,6 +448,10 @@
       const s = subjects.get(msg.subject);
       if (!s || !s.meta || msg.rot.length !== 4 * s.meta.joints.length) return;
       if (s.pose && s.pose.session !== msg.session) s.trail = [];
+      // A new session, or a sensor clock that restarted, begins a new rate window.
+      if (s.pose && (s.pose.session !== msg.session || msg.seq < s.pose.seq || msg.t_sensor < s.pose.t_sensor)) s.rateWindow = [];
+      s.rateWindow.push({ t: msg.t_sensor, seq: msg.seq });
+      while (s.rateWindow.length > 2 && msg.t_sensor - s.rateWindow[0].t > RATE_WINDOW_S + 1e-6) s.rateWindow.shift();
       s.pose = msg;
       s.received = Date.now();
       s.missed += msg.missed || 0;

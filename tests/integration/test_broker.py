@@ -5,6 +5,7 @@ import sys
 import time
 
 import pytest
+import zmq
 
 from gaitcast.children import Child
 from gaitcast.clients.cmd_broker import read_daemon_list
@@ -40,8 +41,28 @@ def test_two_daemons_behind_one_broker(stack, tmp_path):
                 if isinstance(out, Message) and out.kind == "meta":
                     metas.add(out.subject)
             assert metas == {"ped01", "ped02"} and time.monotonic() - t0 < 1.5
+        # At the broker too, a late joiner's first message of each subject is its meta.
+        for _ in range(8):
+            assert _first_kinds(endpoint) == {"ped01": "meta", "ped02": "meta"}
     finally:
         assert broker.stop() == 0
+
+
+def _first_kinds(endpoint: str) -> dict[str, str]:
+    """The kind of a new raw SUB socket's first message of each subject."""
+    sub = zmq.Context.instance().socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.setsockopt(zmq.SUBSCRIBE, b"gaitcast/")
+    sub.connect(endpoint)
+    firsts: dict[str, str] = {}
+    try:
+        while len(firsts) < 2:
+            assert sub.poll(3000), f"nothing within 3 s ({firsts})"
+            _, subject, kind = sub.recv_multipart()[0].decode().split("/")
+            firsts.setdefault(subject, kind)
+    finally:
+        sub.close()
+    return firsts
 
 
 def test_daemon_list_with_keys_and_its_errors(tmp_path):

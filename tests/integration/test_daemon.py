@@ -198,3 +198,35 @@ def test_a_firmware_3_sensor_is_detected_and_streams_poses(stack):
                 serial = out.fields["sensor_serial"] or serial
     assert len(poses) >= 60 and poses == list(range(poses[0], poses[0] + len(poses)))
     assert serial == "110000001234ABCD"
+
+
+def _first_topics(endpoint: str, joiners: int, prefix: bytes = b"gaitcast/") -> list[bytes]:
+    """Connect ``joiners`` raw SUB sockets one after another to a live stream and
+    return the topic of each one's first message."""
+    ctx = zmq.Context.instance()
+    firsts = []
+    for _ in range(joiners):
+        sub = ctx.socket(zmq.SUB)
+        sub.setsockopt(zmq.LINGER, 0)
+        sub.setsockopt(zmq.SUBSCRIBE, prefix)
+        sub.connect(endpoint)
+        try:
+            assert sub.poll(3000), "no message within 3 s"
+            firsts.append(sub.recv_multipart()[0])
+        finally:
+            sub.close()
+    return firsts
+
+
+def test_a_late_joiners_first_message_is_the_meta(stack):
+    """XPUB_MANUAL: a subscription takes effect only when the daemon applies it,
+    and the meta goes out right then, so no pose can overtake it (in automatic
+    mode a late joiner's first message was a pose 1-2 ms before the meta)."""
+    s = stack()
+    with Subscriber(s.endpoint) as first:  # wait until the stream flows
+        deadline = time.monotonic() + 20
+        while not isinstance(first.receive(timeout=0.5), PoseFrame):
+            assert time.monotonic() < deadline, "no pose within 20 s"
+        firsts = _first_topics(s.endpoint, 12)
+        firsts += _first_topics(s.endpoint, 4, prefix=b"gaitcast/ped01/")
+    assert firsts == [b"gaitcast/ped01/meta"] * 16

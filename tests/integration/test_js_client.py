@@ -2,20 +2,16 @@
 
 Needs ``node`` and ``npm`` on PATH (skipped with the reason otherwise). The
 client's dependencies are installed with ``npm ci`` from its lock file once per
-lock-file hash into ``~/.cache/gaitcast/npm/<key>/`` (``$XDG_CACHE_HOME`` if set)
-and reused; each test runs a fresh copy of ``clients/js`` whose ``node_modules``
-links to that cache.
+lock-file hash (the ``npm_modules`` fixture of conftest.py); each test runs a
+fresh copy of ``clients/js`` whose ``node_modules`` links to that cache.
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
-import hashlib
 import json
 import math
 import os
-import platform
 import re
 import shutil
 import subprocess
@@ -43,60 +39,10 @@ SUMMARY = re.compile(r"frames (\d+), gaps (\d+) \((\d+) frames missed\), bad (\d
 LOAD_CHECK = "Promise.all([import('zeromq'), import('@msgpack/msgpack')]).then(([z]) => console.log('libzmq', z.version))"
 
 
-def _cache_root() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "gaitcast" / "npm"
-
-
-def _node_version() -> str:
-    return subprocess.run([NODE, "--version"], capture_output=True, text=True, timeout=30, check=True).stdout.strip()
-
-
-def _loads(folder: Path) -> bool:
-    """Whether both dependencies import from ``folder`` (the native addon included)."""
-    r = subprocess.run([NODE, "-e", LOAD_CHECK], cwd=folder, capture_output=True, text=True, timeout=60)
-    return r.returncode == 0
-
-
-def _install(cache_root: Path, key: str) -> Path:
-    """``npm ci`` of the client's lock file into ``cache_root/key`` (built aside, then renamed)."""
-    build = Path(tempfile.mkdtemp(dir=cache_root, prefix=f"{key}.building."))
-    try:
-        for name in ("package.json", "package-lock.json"):
-            shutil.copy2(CLIENT / name, build / name)
-        t0 = time.monotonic()
-        r = subprocess.run([NPM, "ci", "--no-audit", "--no-fund"], cwd=build, capture_output=True, text=True, timeout=600)
-        took = time.monotonic() - t0
-        if r.returncode != 0:
-            pytest.fail(f"npm ci in a copy of clients/js failed ({r.returncode}) after {took:.1f} s:\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}")
-        if not _loads(build):
-            pytest.fail(f"npm ci succeeded but zeromq/@msgpack/msgpack do not load (no prebuilt addon for this platform?):\n{r.stderr[-4000:]}")
-        target = cache_root / key
-        if target.exists():
-            shutil.rmtree(target)
-        os.rename(build, target)
-        return target
-    finally:
-        if build.exists():
-            shutil.rmtree(build, ignore_errors=True)
-
-
 @pytest.fixture(scope="module")
-def node_modules() -> Path:
+def node_modules(npm_modules) -> Path:
     """The client's installed ``node_modules`` (cached per lock file, node version and platform)."""
-    digest = hashlib.sha256()
-    for name in ("package.json", "package-lock.json"):
-        digest.update((CLIENT / name).read_bytes())
-    digest.update(f"{_node_version()} {platform.system()} {platform.machine()}".encode())
-    key = digest.hexdigest()[:16]
-    cache_root = _cache_root()
-    cache_root.mkdir(parents=True, exist_ok=True)
-    with open(cache_root / f"{key}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # one install at a time per key (parallel runs)
-        target = cache_root / key
-        if not (target / "node_modules").is_dir() or not _loads(target):
-            target = _install(cache_root, key)
-    return target / "node_modules"
+    return npm_modules(CLIENT, LOAD_CHECK)
 
 
 @pytest.fixture
@@ -229,11 +175,19 @@ def quaternions(seq: int) -> list[float]:
     return out
 
 
+T0_NS = 1_797_000_000_123_456_789
+"""A wall-clock time in 2026, in ns: not representable as a double (rounds to ...456,768)."""
+
+
+def capture_ns(seq: int) -> int:
+    return T0_NS + 33_333_333 * seq + 1  # odd: a rounded value could not match
+
+
 def fake_pose(seq: int, session: str, joints: int = len(JOINTS)) -> dict:
     return {
         "seq": seq, "session": session, "rot": wire.pack_floats(quaternions(seq)[: 4 * joints]),
         "root_position": [0.1 * seq, 0.9, 0.0], "phase": seq % len(PHASES), "confidence": 0.75,
-        "posterior": wire.pack_floats([0.2, 0.3, 0.5]), "t_capture_ns": time.time_ns(), "later_field": [1, 2],
+        "posterior": wire.pack_floats([0.2, 0.3, 0.5]), "t_capture_ns": capture_ns(seq), "later_field": [1, 2],
     }
 
 
@@ -297,6 +251,7 @@ def test_js_client_survives_bad_input(client):
     assert [(p["session"], p["seq"]) for p in poses] == sent
     assert [m["session"] for m in lines if m["kind"] == "meta"] == [session, "fake0002"]
     check_poses(poses, len(JOINTS), PHASES)
+    assert [int(p["t_capture_ns"]) for p in poses] == [capture_ns(s) for _, s in sent]  # 64-bit ints exact
     for p in poses:
         expected = wire.floats(wire.pack_floats(quaternions(p["seq"])))
         assert [v for q in p["rotations"] for v in q] == list(expected), p["seq"]

@@ -192,3 +192,31 @@ def test_a_restarted_daemon_ends_the_recording(stack, tmp_path):
     assert summary["frames"] >= seen
     assert read_bvh(out).num_frames == summary["frames"] == Bvh(open(out).read()).nframes
     assert not os.path.exists(out + ".partial")
+
+
+def test_origin_starts_the_take_at_the_origin_facing_z(stack, tmp_path):
+    """``--origin``: the take read back by a third-party parser (bvhio) has a ROOT
+    OFFSET under 1 m (zero: the position channels carry the hips' place) and its
+    first frame's hips over the origin, facing +Z (the daemon's root has wandered
+    off by then), and the walk still goes forward."""
+    import bvhio
+
+    s = stack()
+    _meta(s.endpoint)
+    time.sleep(3)  # let the root walk away from where the daemon started it
+    out = str(tmp_path / "origin.bvh")
+    proc = _record("-o", out, "--endpoint", s.endpoint, "--frames", "60", "--origin")
+    _, stderr = proc.communicate(timeout=90)
+    assert proc.returncode == 0, stderr
+    bvh = bvhio.readAsBvh(out)
+    assert bvh.Root.Name == "hips" and np.linalg.norm(np.array(bvh.Root.Offset)) < 100.0  # centimetres
+    first = bvh.Root.Keyframes[0]
+    assert abs(first.Position.x) < 0.1 and abs(first.Position.z) < 0.1 and 70 < first.Position.y < 110
+    hierarchy = bvhio.readAsHierarchy(out)
+    hierarchy.loadPose(0)
+    hips = hierarchy.filter("hips")[0]
+    assert abs(hips.PositionWorld.x) < 0.1 and abs(hips.PositionWorld.z) < 0.1
+    left_foot = hierarchy.filter("leftFoot")[0].PositionWorld
+    assert left_foot.x > hips.PositionWorld.x  # facing +Z, the left is +X
+    last = bvh.Root.Keyframes[-1].Position
+    assert last.z > 30.0, (last.x, last.z)  # two seconds of walking, forward along +Z (cm)

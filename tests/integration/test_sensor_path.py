@@ -149,6 +149,31 @@ def test_port_vanishes_for_3_s_and_comes_back(sensor_emulator):
     assert run.times[-1] - run.times[np.argmax(np.diff(run.times)) + 1] > 1.0, "streams again after the return"
 
 
+def test_the_daemon_logs_the_open_error_while_down_and_not_once_streaming_again(stack):
+    """The daemon's ``sensor <state>`` log lines: the reason rides on the states
+    that are not streaming; the streaming line after the sensor is back carries no
+    stale error."""
+    from gaitcast.clients.subscriber import PoseFrame, Subscriber
+
+    s = stack(emulator_args=("--vanish-after", "3", "--vanish-for", "2"))
+    with Subscriber(s.endpoint) as sub:
+        deadline = time.monotonic() + 30
+        while True:
+            assert time.monotonic() < deadline, "no pose after the sensor came back"
+            out = sub.receive(timeout=0.5)
+            if isinstance(out, PoseFrame) and out.fields["epoch"] >= 1:
+                break
+    s.stop()
+    states = [line.split("gaitcast.daemon.service: sensor ", 1)[1] for line in s.daemon.stderr.splitlines()
+              if "gaitcast.daemon.service: sensor " in line and ": connecting at" not in line]
+    streaming = [i for i, line in enumerate(states) if line.startswith("streaming")]
+    assert len(streaming) >= 2, states
+    down = states[streaming[0] + 1:streaming[-1]]
+    assert down and all(line.split(":", 1)[0] in ("reconnecting", "connecting") for line in down), states
+    assert any(": " in line for line in down), f"the reason the sensor is down is not logged: {states}"
+    assert all(states[i] == "streaming" for i in streaming), f"a streaming line carries an error: {states}"
+
+
 def test_silent_stop_overflow_restarts_streaming(sensor_emulator):
     emu = sensor_emulator("--rate", str(RATE), "--overflow-after", "2")
     run = run_driver(emu.url, 6.0)

@@ -5,9 +5,11 @@ sends the skeleton and then poses in order, and the drop policy and rate limit
 hold. With a real headless Chromium (``/usr/bin/chromium``, driven over the Chrome
 DevTools Protocol with the ``websockets`` client): the page draws poses, shows a
 phase the daemon's meta names, computes the same forward kinematics as
-:func:`gaitcast.models.postprocess.forward_kinematics`, reconnects when the bridge
-restarts, and its screenshot is not blank. With ``GAITCAST_WRITE_DOCS=1`` the
-screenshot is saved as ``docs/viewer.png`` for the README.
+:func:`gaitcast.models.postprocess.forward_kinematics`, shows a legend of the
+sides' colours and the stream's true rate (also when the page's clock runs ahead,
+as under virtual time), reconnects when the bridge restarts, and its screenshot is
+not blank. With ``GAITCAST_WRITE_DOCS=1`` the screenshot is saved as
+``docs/viewer.png`` for the README (the README's recipe).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ ROOT = Path(__file__).resolve().parents[2]
 BACKGROUND = (0x12, 0x16, 0x1D)
 LEFT_BONE = (0x5A, 0xA9, 0xFF)
 RIGHT_BONE = (0xFF, 0x9A, 0x4D)
+CENTRE_BONE = (0xE6, 0xE9, 0xEF)
 
 
 class Viewer(Child):
@@ -397,6 +400,35 @@ def test_live_skeleton_in_headless_chromium(stack, viewer, tmp_path):
             time.sleep(0.05)
         apart = np.array([np.hypot(d[0], d[2]) for _, d in strides])
         assert apart.max() - apart.min() > 0.2, f"the feet do not move relative to each other: {apart}"
+
+        # The legend says which colour is which side, in the bones' own colours.
+        legend = browser.evaluate(
+            "Array.from(document.querySelectorAll('#legend [data-side]')).map(e => [e.dataset.side,"
+            " getComputedStyle(e).backgroundColor, e.nextSibling.textContent.trim(), e.getBoundingClientRect().width])"
+        )
+        rgb = lambda c: f"rgb({c[0]}, {c[1]}, {c[2]})"  # noqa: E731
+        assert [row[:3] for row in legend] == [
+            ["left", rgb(LEFT_BONE), "left"], ["right", rgb(RIGHT_BONE), "right"], ["centre", rgb(CENTRE_BONE), "spine, head"],
+        ], legend
+        assert all(row[3] > 5 for row in legend), "a legend swatch is not drawn"
+
+        # The rate shown is the stream's: 30 Hz on the sensor's clock. It stays so
+        # when the page's clock runs 10 times too fast (as a headless browser's
+        # virtual time does), which a rate of poses drawn per page second would not.
+        def shown_rate() -> float:
+            return float(browser.evaluate("document.getElementById('rate').textContent"))
+
+        assert 29.0 <= shown_rate() <= 31.0, shown_rate()
+        browser.evaluate(
+            "(() => { const raf = window.requestAnimationFrame.bind(window);"
+            " window.requestAnimationFrame = cb => raf(t => cb(10 * t)); })()"
+        )
+        time.sleep(2.0)
+        rates = []
+        for _ in range(5):
+            rates.append(shown_rate())
+            time.sleep(0.2)
+        assert all(29.0 <= r <= 31.0 for r in rates), rates
 
         # The picture: not blank, both sides' bones visible.
         png = base64.b64decode(browser.call("Page.captureScreenshot", {"format": "png"})["data"])

@@ -1,6 +1,7 @@
 """The ``gaitcast`` command as a user runs it: a real subprocess."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -104,3 +105,143 @@ def test_info_names_the_body_licence_and_credits_of_a_bundled_model(capsys):
     assert main(["info", "--model", "bandai-nc", "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["commercial_use"] is False and set(info["corpora"]) == {"cmu", "bandai-namco-2"} and isinstance(info["files"], int)
+
+
+# --- one exit code per kind of error (README, "Exit codes") ---------------------
+
+
+def _reads_bvh() -> set[str]:
+    """The commands with a --bvh option, from their own parsers."""
+    import importlib
+
+    from gaitcast.cli import COMMANDS
+
+    found = set()
+    for name, (module, _) in COMMANDS.items():
+        build = getattr(importlib.import_module(module), "build_parser", None)
+        if build is not None and "--bvh" in build()._option_string_actions:
+            found.add(name)
+    return found
+
+
+def test_a_broken_bvh_is_the_same_error_in_every_command_that_reads_bvh(tmp_path, fixtures):
+    from gaitcast.errors import BVHError
+    from gaitcast.models.bvh import read_bvh
+
+    data = (fixtures / "cmu_daz_walk.bvh").read_bytes()
+    broken = tmp_path / "truncated.bvh"
+    broken.write_bytes(data[: len(data) // 2])  # a copy cut off in the middle of the motion
+    with pytest.raises(BVHError) as reading:
+        read_bvh(broken)
+    problem = str(reading.value)
+    assert problem.startswith(f"{broken}:")
+    runs = {
+        "synth-imu": ["--bvh", str(broken)],
+        "train": ["--bvh", str(broken), "-o", str(tmp_path / "model.gcm")],
+        "segment": ["--bvh", str(broken)],
+        "evaluate": ["--model", "default", "--bvh", str(broken), "--no-baselines"],
+        "emulate": ["--bvh", str(broken), "--duration", "5"],
+        "demo": ["--bvh", str(broken), "--headless", "--duration", "5"],
+    }
+    assert set(runs) == _reads_bvh(), "a command reads BVH and is not checked here (or no longer does)"
+    for name, args in runs.items():
+        result = gaitcast(name, *args)
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 65, (name, result.returncode, result.stderr)
+        # demo passes on its emulator's error, saying whose it is.
+        expected = f"gaitcast demo: error: gaitcast emulate: {problem}" if name == "demo" else f"gaitcast {name}: error: {problem}"
+        assert lines == [expected], (name, result.stderr)
+    assert not (tmp_path / "model.gcm").exists()
+
+
+def test_a_broken_model_file_is_78_in_every_command_that_loads_one(tmp_path):
+    broken = tmp_path / "broken.gcm"
+    broken.write_bytes(b"not a model")
+    for name, args in {"info": [], "evaluate": ["--bvh", "sample:walk"], "run": ["--check-config"]}.items():
+        result = gaitcast(name, "--model", str(broken), *args)
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 78 and len(lines) == 1 and str(broken) in lines[0], (name, result.returncode, result.stderr)
+
+
+def _exit_code_table(readme: str) -> dict[int, set[str]]:
+    """The README's "Exit codes" table: exit code -> the error classes its row names."""
+    section = readme.split("\n## Exit codes\n", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in section.splitlines() if line.startswith("| ") and not line.startswith("| exit")]
+    table = {}
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        code = int(cells[0].split()[0])
+        assert code not in table, f"exit {code} has two rows"
+        table[code] = set(re.findall(r"`([A-Z][A-Za-z]+Error)`", cells[2]))
+    return table
+
+
+def _all_errors() -> list[type]:
+    import gaitcast.clients.cmd_record  # noqa: F401 - defines NoFramesError
+    import gaitcast.daemon.recording  # noqa: F401 - defines RecordingError
+    from gaitcast.errors import GaitcastError
+
+    found, todo = [GaitcastError], [GaitcastError]
+    while todo:
+        for sub in todo.pop().__subclasses__():
+            found.append(sub)
+            todo.append(sub)
+    return found
+
+
+def test_the_readme_exit_code_table_is_what_the_code_does(project_root):
+    table = _exit_code_table((project_root / "README.md").read_text())
+    assert sorted(table) == [0, 1, 2, 65, 69, 78, 130]
+    row_of = {name: code for code, names in table.items() for name in names}
+    errors = _all_errors()
+    for cls in errors:
+        named = next((c for c in cls.__mro__ if c.__name__ in row_of), None)
+        assert named is not None, f"{cls.__name__} is in no row of the table"
+        assert cls.exit_code == row_of[named.__name__], f"{cls.__name__} exits {cls.exit_code}, the table says {row_of[named.__name__]}"
+    assert set(row_of) <= {cls.__name__ for cls in errors}, "the table names a class that does not exist"
+    # The two codes no error class carries, from the command itself.
+    assert gaitcast("synth-imu", "--rate", "-5").returncode == 2
+    from gaitcast.errors import ChildError
+
+    assert ChildError("x", 65).exit_code == 65 and ChildError("x", -15).exit_code == 1
+
+
+# --- gaitcast run --check-config ----------------------------------------------------
+
+
+@pytest.mark.parametrize("endpoint", ["udp://x", "tcp://127.0.0.1", "tcp://127.0.0.1:99999"])
+def test_check_config_refuses_an_endpoint_start_up_would_not_bind(tmp_path, endpoint):
+    config = tmp_path / "ped07.toml"
+    config.write_text(f'subject = "ped07"\n[publish]\nbind = ["tcp://127.0.0.1:*", "{endpoint}"]\n')
+    result = gaitcast("run", "--config", str(config), "--check-config")
+    assert result.returncode == 78, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"gaitcast run: error: {config}: publish.bind[1] {endpoint!r}: "), result.stderr
+    assert result.stdout == ""
+
+
+def test_check_config_passes_a_good_config_without_binding_its_ports(tmp_path):
+    import zmq
+
+    held = zmq.Context.instance().socket(zmq.XPUB)
+    held.setsockopt(zmq.LINGER, 0)
+    port = held.bind_to_random_port("tcp://127.0.0.1")
+    try:
+        config = tmp_path / "ped07.toml"
+        config.write_text(f'subject = "ped07"\n[publish]\nbind = ["tcp://127.0.0.1:{port}"]\n[control]\nbind = "tcp://127.0.0.1:{port}"\n')
+        result = gaitcast("run", "--config", str(config), "--check-config")
+        assert result.returncode == 0, result.stderr
+        assert f'bind = ["tcp://127.0.0.1:{port}"]' in result.stdout
+    finally:
+        held.close()
+
+
+def test_a_folder_without_takes_is_a_data_error_like_a_missing_file(tmp_path):
+    from gaitcast.errors import ConfigError, DataError
+    from gaitcast.models.samples import expand_bvh
+
+    (tmp_path / "empty" / "sub").mkdir(parents=True)
+    with pytest.raises(DataError, match="empty: a folder with no .bvh file"):
+        expand_bvh([str(tmp_path / "empty")])
+    with pytest.raises(ConfigError, match="no bundled sample 'moonwalk'"):  # a name that is no sample: an option
+        expand_bvh(["sample:moonwalk"])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from gaitcast.errors import DataError
+from gaitcast.errors import ConfigError, DataError
 from gaitcast.models.cross_validation import group_of, make_folds
 
 
@@ -20,7 +20,7 @@ def test_folds_keep_each_person_whole_and_are_about_equal():
 def test_too_few_people_for_the_folds_is_an_error():
     with pytest.raises(DataError, match="cannot make 4 folds"):
         make_folds({"a": ["1"], "b": ["2"], "c": ["3"]}, 4)
-    with pytest.raises(DataError, match="at least 2"):
+    with pytest.raises(ConfigError, match="at least 2"):
         make_folds({"a": ["1"], "b": ["2"]}, 1)
 
 

@@ -11,7 +11,7 @@ import pytest
 from bvh import Bvh
 
 from gaitcast.clients import cmd_record
-from gaitcast.clients.cmd_record import PartialFile, Recorder, recover
+from gaitcast.clients.cmd_record import PartialFile, Recorder, build_parser, recover
 from gaitcast.clients.subscriber import PoseFrame, Skeleton
 from gaitcast.errors import ConfigError, DataError
 from gaitcast.models.bvh import parse_bvh, read_bvh
@@ -35,7 +35,7 @@ def _frame(seq, skeleton=None, session="s1", subject="ped01", missed=0, x=0.0):
 
 def _recorder(tmp_path, **opts):
     out = str(tmp_path / "take.bvh")
-    args = argparse.Namespace(output=out, subject=None, frames=None, duration=None)
+    args = build_parser().parse_args(["-o", out])
     vars(args).update(opts)
     return Recorder(args, PartialFile(out + ".partial", force=False)), out
 

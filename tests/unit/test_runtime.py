@@ -311,3 +311,27 @@ def test_take_continuity_reaches_the_forward_pass(default_model, walk_and_run):
     assert np.abs(poses[0.0] - poses[0.95]).max() > 1e-3
     with pytest.raises(ValueError, match="take_continuity"):
         RuntimeConfig(take_continuity=1.5)
+
+
+def test_root_delta_integrates_to_root_position_exactly(default_model, walk_and_run):
+    """The wire's root_delta is the change of root_position in the last frame's
+    heading frame, the vertical part included (it used to be the model's predicted
+    rise, which drifted from root_position.y by centimetres), also across a
+    re-anchor, where it is the change from the anchor."""
+    rec = Reconstructor(default_model)
+    walk = np.concatenate([walk_and_run[0].y, walk_and_run[1].y])
+    position, heading = rec.root_position.copy(), rec.heading
+    worst = 0.0
+    for i, y in enumerate(walk[:300]):
+        if i == 150:
+            rec.re_anchor(np.array([2.0, 0.5, -1.0]), 1.0)
+            position, heading = np.array([2.0, 0.5, -1.0]), 1.0
+        pose = rec.step(y)
+        f, left, up = pose.root_delta
+        s, c = np.sin(heading), np.cos(heading)
+        position = position + np.array([f * s + left * c, up, f * c - left * s])
+        heading += pose.yaw_delta
+        worst = max(worst, float(np.abs(position - pose.root_position).max()))
+        assert heading == pytest.approx(pose.heading, abs=1e-12)
+    assert worst < 1e-9
+    assert np.abs(rec.root_position[[0, 2]] - [2.0, -1.0]).max() > 0.1  # it walked away from the anchor
