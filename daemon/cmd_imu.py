@@ -83,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
             "expected_samples": int(round(span * args.rate)) + 1 if first_time is not None else 0,
             "timestamps_monotonic": monotonic_ok,
             "drift_ppm": round(sensor.drift_ppm, 2),
+            "clock": sensor.clock_health,
             "last_error": sensor.last_error,
         }
         print(json.dumps(summary))

@@ -80,11 +80,11 @@ class RecordConfig:
 
 @dataclass
 class ControlConfig:
-    """``[control]``: the control channel (ZeroMQ REP: status, heading reset,
+    """``[control]``: the control channel (ZeroMQ ROUTER: status, heading reset,
     recording, model reload)."""
 
     bind: str = "tcp://127.0.0.1:5556"
-    """Endpoint of the REP socket ("" turns the channel off). Localhost by default:
+    """Endpoint of the ROUTER socket ("" turns the channel off). Localhost by default:
     open it to the LAN only with ``[curve]`` on."""
 
 
@@ -300,7 +300,7 @@ def value_mistakes(config: DaemonConfig) -> list[str]:
 BIND_TRANSPORTS = ("tcp", "ipc", "inproc")
 """The ZeroMQ transports the daemon's sockets bind (``ipc`` where libzmq has it):
 ``udp`` is RADIO/DISH only, ``pgm``/``epgm``/``ws`` are not built into this pyzmq
-or not for XPUB and REP."""
+or not for XPUB and ROUTER."""
 
 _NAME = re.compile(r"[A-Za-z0-9_.-]+")
 _IPC_PATH_MAX = 107  # sockaddr_un.sun_path holds 108 bytes with the terminating NUL

@@ -1,4 +1,4 @@
-"""The daemon's control channel: a ZeroMQ REP socket taking JSON requests.
+"""The daemon's control channel: a ZeroMQ ROUTER socket taking JSON requests.
 
 Bound to ``control.bind`` (``tcp://127.0.0.1:5556`` by default: this machine only;
 with ``[curve]`` on it is a CURVE server like the publisher). One request, one
@@ -18,6 +18,14 @@ failure ``"error"`` says why and nothing changed):
   are the daemon's, give absolute ones)}``: load, validate and warm up a model,
   then swap it in (a bad file leaves the old one); a running recording continues
   in a new file, since a replay uses one model per file.
+
+ROUTER, not REP: a REP socket keeps one request-reply state for all its peers,
+and after a raw TCP connection that is not ZeroMQ (a port scanner, a browser, a
+``telnet``) hit the port, about a third of the following requests were never
+answered (libzmq's REP alone does the same). A ROUTER sees each request with its
+peer's envelope and answers that peer with it, so nothing one peer does can stall
+another's reply. Clients are REQ (``gaitcast control``) or DEALER sockets: a REQ's
+envelope ends with an empty frame, a DEALER may send none.
 """
 
 from __future__ import annotations
@@ -36,8 +44,18 @@ log = logging.getLogger(__name__)
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 
 
+def split_envelope(parts: list[bytes]) -> tuple[list[bytes], list[bytes]]:
+    """A ROUTER message -> (envelope, body): the envelope is the peer's identity
+    and, from a REQ, the frames up to and including the empty delimiter."""
+    for i in range(1, len(parts)):
+        if not parts[i]:
+            return parts[: i + 1], parts[i + 1 :]
+    return parts[:1], parts[1:]
+
+
 class ControlServer:
-    """A REP socket dispatching JSON requests to handlers.
+    """A ROUTER socket dispatching JSON requests to handlers, each reply to the
+    peer that asked.
 
     Parameters
     ----------
@@ -56,7 +74,7 @@ class ControlServer:
         self.handlers = handlers
         self.requests = 0
         self.bad_requests = 0
-        self.socket = (context or zmq.Context.instance()).socket(zmq.REP)
+        self.socket = (context or zmq.Context.instance()).socket(zmq.ROUTER)
         self.socket.setsockopt(zmq.LINGER, 0)
         try:
             if curve_secret:
@@ -78,10 +96,11 @@ class ControlServer:
                 parts = self.socket.recv_multipart(zmq.NOBLOCK)
             except zmq.Again:
                 return answered
+            envelope, body = split_envelope(parts)
             # A request of several frames is one bad request, answered as one.
-            reply = self.handle(parts[0]) if len(parts) == 1 else self._refuse("a request is one frame of JSON")
+            reply = self.handle(body[0]) if len(body) == 1 else self._refuse("a request is one frame of JSON")
             try:
-                self.socket.send(json.dumps(reply).encode())
+                self.socket.send_multipart([*envelope, json.dumps(reply).encode()])
             except zmq.ZMQError as e:  # the requester went away: nothing to answer
                 log.warning("control reply not sent: %s", e)
             answered += 1

@@ -257,8 +257,18 @@ class ThreeSpaceSensor:
 
     @property
     def drift_ppm(self) -> float:
-        """The sensor clock's drift against the host, parts per million."""
+        """How fast the sensor's clock runs against the host's, parts per million
+        (positive: fast)."""
         return self._clock.drift_ppm
+
+    @property
+    def clock_health(self) -> dict[str, float | int]:
+        """The host-clock map's state: ``drift_ppm``; ``windows`` in its fit (known
+        from 3; 30 when settled); ``outliers``, windows it left out (spoiled by
+        corrupt timestamps); ``residual_us``, the windows' median height above the
+        fitted line (the transport's jitter, plus up to a filter tick)."""
+        c = self._clock
+        return {"drift_ppm": round(c.drift_ppm, 2), "windows": c.windows, "outliers": c.outliers, "residual_us": round(c.residual_us, 1)}
 
     def start(self) -> None:
         """Start the reader thread (it connects, streams and reconnects by itself)."""

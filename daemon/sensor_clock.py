@@ -10,12 +10,15 @@ re-anchors on them and continues, so the output never goes backwards.
 
 :class:`HostClockMap` estimates ``host = sensor + offset(t)``: the offset is the
 lower envelope of (host receive time - sensor time) (the packets that waited least
-in buffers), taken per one-second window, and a least-squares line through the last
-windows' minima tracks the drift between the two oscillators.
+in buffers), taken per one-second window robustly (a low rank, not the minimum),
+and the lower support line of the last windows tracks the drift between the two
+oscillators, unmoved by corrupted timestamps, drops, duplicates, a backlog and a
+sensor's filter-tick stamping.
 """
 
 from __future__ import annotations
 
+from bisect import insort
 from collections import deque
 
 import numpy as np
@@ -154,7 +157,20 @@ class SensorTimeline:
 
 
 class HostClockMap:
-    """Maps sensor seconds to host monotonic nanoseconds, tracking drift.
+    """Maps sensor seconds to host monotonic nanoseconds, tracking drift, robust
+    to the faults of a real serial line.
+
+    The offset ``host - sensor`` of a packet is its transport delay plus the clock
+    offset: its lower envelope is the clock offset. Per window of ``window``
+    seconds the envelope is taken as the ``k``-th smallest offset, not the
+    smallest: a timestamp corrupted forward (the header has no checksum, and a
+    jump of up to ``max_step`` looks plausible until the next packets contradict
+    it) gives an offset too small by up to 0.25 s, and one such packet would drag
+    a plain minimum with it. Windows more than ``outlier_ms`` below a Theil-Sen
+    line through the last ``history`` windows (the median of the pairwise
+    slopes) are left out and counted; the map is the lower support line of the
+    rest (:func:`lower_support_line`), which windows spoiled upwards (a backlog
+    read at connect, a stall) cannot move either.
 
     Parameters
     ----------
@@ -162,25 +178,44 @@ class HostClockMap:
         Seconds per lower-envelope window.
     history : int
         Windows kept for the drift fit.
+    k : int
+        Rank of the offset taken as a window's envelope (with at least ``2k``
+        packets in the window; fewer: the smallest).
+    outlier_ms : float
+        A window this far below the Theil-Sen line is an outlier (left out, counted
+        in ``outliers``); more than a filter period (4 ms at 250 Hz).
     """
 
-    def __init__(self, window: float = 1.0, history: int = 30) -> None:
+    def __init__(self, window: float = 1.0, history: int = 30, k: int = 4, outlier_ms: float = 5.0) -> None:
         self.window = window
         self.history = history
+        self.k = k
+        self.outlier_ns = outlier_ms * 1e6
         self._last_out = -np.inf  # kept across resets: mapped time never goes back
         self.reset()
 
     def reset(self) -> None:
         """Forget everything (a new sensor session)."""
-        self._mins: deque[tuple[float, float]] = deque(maxlen=self.history)  # (sensor s, offset ns)
+        self._envelope: deque[tuple[float, float]] = deque(maxlen=self.history)  # (sensor s, offset ns)
         self._window_start: float | None = None
-        self._window_min = np.inf
+        self._smallest: list[float] = []  # the window's k smallest offsets, sorted
+        self._count = 0
         self._fit: tuple[float, float] | None = None  # offset ns = a + b * sensor s
+        self.outliers = 0
+        """Windows left out of the current fit (spoiled below the rest)."""
+        self.residual_us = 0.0
+        """Median height of the windows above the fitted line, microseconds."""
 
     @property
     def drift_ppm(self) -> float:
-        """Sensor clock drift against the host, parts per million (0 until known)."""
-        return 0.0 if self._fit is None else self._fit[1] / 1e3
+        """How fast the sensor's clock runs against the host's, parts per million
+        (positive: fast, as the emulator's ``--drift-ppm``); 0 until known."""
+        return 0.0 if self._fit is None else -self._fit[1] / 1e3
+
+    @property
+    def windows(self) -> int:
+        """Windows in the fit (the estimate is known from 3)."""
+        return len(self._envelope)
 
     def update(self, sensor_s: float, host_ns: int) -> int:
         """Add one observation; return the host time (ns) mapped for ``sensor_s``."""
@@ -188,22 +223,69 @@ class HostClockMap:
         if self._window_start is None:
             self._window_start = sensor_s
         if sensor_s - self._window_start >= self.window:
-            self._mins.append((self._window_start, self._window_min))
-            self._window_start, self._window_min = sensor_s, np.inf
-            if len(self._mins) >= 3:
-                t = np.array([m[0] for m in self._mins])
-                o = np.array([m[1] for m in self._mins])
-                b, a = np.polyfit(t - t[-1], o, 1)
-                self._fit = (a - b * t[-1], b)
-        self._window_min = min(self._window_min, offset)
+            self._close_window()
+            self._window_start = sensor_s
+        smallest = self._smallest
+        if len(smallest) < self.k or offset < smallest[-1]:
+            insort(smallest, offset)
+            del smallest[self.k :]
+        self._count += 1
         if self._fit is not None:
             a, b = self._fit
-            estimate = a + b * sensor_s
-            # Never map later than a sample was received.
-            estimate = min(estimate, offset)
+            estimate = min(a + b * sensor_s, offset)  # never later than the packet arrived
         else:
-            estimate = min(self._window_min, min((m[1] for m in self._mins), default=np.inf))
-        mapped = sensor_s * 1e9 + estimate
-        mapped = max(mapped, self._last_out + 1)
+            estimate = min(smallest[0], min((m[1] for m in self._envelope), default=np.inf))
+        mapped = max(sensor_s * 1e9 + estimate, self._last_out + 1)
         self._last_out = mapped
         return int(mapped)
+
+    def _close_window(self) -> None:
+        rank = self.k if self._count >= 2 * self.k else 1
+        self._envelope.append((self._window_start, self._smallest[min(rank, len(self._smallest)) - 1]))
+        self._smallest, self._count = [], 0
+        if len(self._envelope) < 3:
+            return
+        t = np.array([m[0] for m in self._envelope])
+        o = np.array([m[1] for m in self._envelope])
+        t = t - t[-1]
+        # Windows spoiled below the rest (more corrupt packets than k) are found by
+        # a Theil-Sen line, which they cannot move much, and left out.
+        i, j = np.triu_indices(len(t), 1)
+        dt = t[j] - t[i]
+        ok = dt > 0
+        b = float(np.median((o[j] - o[i])[ok] / dt[ok]))
+        a = float(np.median(o - b * t))
+        keep = o - (a + b * t) > -self.outlier_ns
+        self.outliers = int((~keep).sum())
+        a, b = lower_support_line(t[keep], o[keep], b)
+        self.residual_us = float(np.median(o[keep] - (a + b * t[keep])) / 1e3)
+        self._fit = (a - b * self._envelope[-1][0], b)
+
+
+def lower_support_line(t: np.ndarray, o: np.ndarray, slope: float) -> tuple[float, float]:
+    """The line below every point ``(t, o)`` that is highest at their mean ``t``:
+    the edge of their lower convex hull over that mean (``(a, b)``: ``o = a + b
+    t``). The lower envelope of the windows is the clock offset plus the least
+    transport delay; a sensor that stamps packets with its filter loop's last tick
+    adds a sawtooth of up to one filter period above it (the stream's and the
+    filter's phases slide past each other as the clocks drift), which a line
+    through the middle of the points would follow, and this one does not. With one
+    point, the line through it with ``slope``."""
+    order = np.argsort(t, kind="stable")
+    hull: list[int] = []
+    for k in order:  # Andrew's monotone chain, lower half
+        while len(hull) >= 2:
+            p, q = hull[-2], hull[-1]
+            if (t[q] - t[p]) * (o[k] - o[p]) - (o[q] - o[p]) * (t[k] - t[p]) <= 0:
+                hull.pop()
+            else:
+                break
+        hull.append(int(k))
+    if len(hull) < 2:
+        return float(o[hull[0]] - slope * t[hull[0]]), slope
+    mean = float(t.mean())
+    for p, q in zip(hull, hull[1:]):
+        if t[q] >= mean:
+            break
+    b = float((o[q] - o[p]) / (t[q] - t[p]))
+    return float(o[p] - b * t[p]), b

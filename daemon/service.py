@@ -412,6 +412,7 @@ class Daemon:
             "subscribers": self.publisher.subscriptions,
             "last_error": self.sensor.last_error or "",
             "vmc_send_errors": self.vmc.send_errors if self.vmc is not None else 0,
+            **{f"clock_{k}": v for k, v in self.sensor.clock_health.items()},
             **self._recording_status(),
         }
 

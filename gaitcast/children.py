@@ -14,6 +14,15 @@ import time
 from gaitcast.errors import ChildError
 
 
+def python_command(*args: str) -> list[str]:
+    """The command line of a Python child of this interpreter running ``args``
+    (``-c CODE``, ``-m MODULE``, ...). ``-P``: never import from the current
+    directory, which Python otherwise puts first on the child's path: run from a
+    checkout of gaitcast, its ``gaitcast/`` folder would shadow the installed
+    package (and its sub-packages, which live in other folders of the checkout)."""
+    return [sys.executable, "-P", *args]
+
+
 class Child:
     """``gaitcast <name> <args>`` in a subprocess, ready once it has printed its first
     stdout line (the emulator's device, the daemon's endpoint, the viewer's URL).
@@ -39,9 +48,7 @@ class Child:
         self.name = name
         self._log = tempfile.TemporaryFile(mode="w+")
         self.process = subprocess.Popen(
-            # -P: never import from the current directory (run from a checkout, its
-            # gaitcast/ folder would shadow the installed package's sub-packages).
-            [sys.executable, "-P", "-m", "gaitcast", name, *args], stdout=subprocess.PIPE, stderr=self._log, text=True,
+            python_command("-m", "gaitcast", name, *args), stdout=subprocess.PIPE, stderr=self._log, text=True,
             env=None if env is None else {**os.environ, **env},
         )
         self.stderr = ""

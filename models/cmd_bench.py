@@ -30,6 +30,7 @@ import time
 
 import numpy as np
 
+from gaitcast.children import python_command
 from gaitcast.errors import DataError
 from gaitcast.models.hmm import HierarchicalModel
 from gaitcast.models.progress import progress
@@ -98,7 +99,7 @@ def warmup_seconds(model_path: str) -> dict:
     """Kernel warm-up in fresh processes: an empty numba cache, then that cache."""
     with tempfile.TemporaryDirectory(prefix="gaitcast-numba-") as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        run = lambda: float(subprocess.run([sys.executable, "-c", _WARMUP_CHILD, model_path], env=env, check=True, capture_output=True, text=True).stdout.split()[-1])  # noqa: E731
+        run = lambda: float(subprocess.run(python_command("-c", _WARMUP_CHILD, model_path), env=env, check=True, capture_output=True, text=True).stdout.split()[-1])  # noqa: E731
         cold = run()
         return {"cold": round(cold, 2), "cached": round(run(), 2)}
 

@@ -35,7 +35,6 @@ from collections.abc import Sequence
 import numpy as np
 
 from gaitcast.errors import ConfigError, DataError
-from gaitcast.models.canonical import PART_OF, unity_name
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +43,14 @@ DEFAULT_PORT = 39539
 
 _IMMEDIATELY = struct.pack(">Q", 1)
 """OSC timetag 1: process the bundle on arrival."""
+
+
+def unity_bone(humanoid: str) -> str:
+    """Unity's ``HumanBodyBones`` member of a VRM 1.0 humanoid bone name: the same
+    name capitalised (``leftUpperLeg`` -> ``LeftUpperLeg``), as the canonical
+    body's table says (``gaitcast.models.canonical.unity_name``; the protocol
+    stays free of the models)."""
+    return humanoid[:1].upper() + humanoid[1:]
 
 
 def to_unity_position(p: np.ndarray) -> np.ndarray:
@@ -92,7 +99,7 @@ class VmcEncoder:
     """
 
     def __init__(self, humanoid: Sequence[str], offsets, root: int) -> None:
-        self.bones = [(j, unity_name(h)) for j, h in enumerate(humanoid) if h in PART_OF]
+        self.bones = [(j, unity_bone(h)) for j, h in enumerate(humanoid) if h]
         if not self.bones:
             raise DataError("the stream names no humanoid bones (meta.humanoid): VMC needs a daemon of the canonical body (gaitcast 0.1.0 or later)")
         if not 0 <= root < len(humanoid) or humanoid[root] != "hips":

@@ -174,6 +174,10 @@ FIELDS: dict[str, dict[str, Any]] = {
         "recorded_samples": 0,
         "recording_error": "",
         "vmc_send_errors": 0,
+        "clock_drift_ppm": 0.0,
+        "clock_windows": 0,
+        "clock_outliers": 0,
+        "clock_residual_us": 0.0,
     },
 }
 

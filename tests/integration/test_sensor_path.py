@@ -272,3 +272,24 @@ def test_imu_command_json_summary(sensor_emulator, firmware):
     assert summary["timestamps_monotonic"] and summary["frames"] > 60
     assert summary["sensor"]["serial"] == ("1234ABCD" if firmware == "2" else "110000001234ABCD")
     assert summary["sensor"]["generation"] == int(firmware)
+
+
+def test_the_clock_map_stays_true_under_the_fault_line(emulator):
+    """``gaitcast imu --json`` for 25 s against emulators with the fault line (corrupt
+    bytes, drops, garbage at connect, already streaming), one whose clock runs
+    true and one 80 ppm fast: the drift within 20 ppm of 0 and within 5 ppm of 80
+    (before the robust fit: 566 to 793 ppm on the first)."""
+    faults = ("--rate", str(RATE), "--corrupt-rate", "0.005", "--drop-rate", "0.001", "--garbage-at-connect", "--already-streaming")
+    runs = {}
+    for drift in (0.0, 80.0):
+        emu = emulator(*faults, "--drift-ppm", str(drift), "--seed", "5")
+        runs[drift] = subprocess.Popen(
+            [sys.executable, "-m", "gaitcast", "imu", "--serial-url", emu.url, "--rate", str(RATE), "--duration", "25", "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+    for drift, proc in runs.items():
+        out, err = proc.communicate(timeout=90)
+        assert proc.returncode == 0, err[-2000:]
+        summary = json.loads(out)
+        assert summary["corrupt"] > 0 and summary["clock"]["windows"] >= 20, summary
+        assert abs(summary["drift_ppm"] - drift) <= (20.0 if drift == 0 else 5.0), summary

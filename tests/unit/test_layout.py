@@ -64,6 +64,39 @@ def test_numba_caches_in_the_user_cache_not_in_site_packages(tmp_path):
     assert out.stdout.strip() == str(tmp_path / "mine")
 
 
+def test_protocol_depends_on_nothing_of_the_models_daemon_or_clients():
+    import gaitcast.protocol
+
+    imported = _imports(Path(gaitcast.protocol.__file__).parent, "gaitcast.protocol")
+    assert not {n for n in imported if n.startswith(("gaitcast.models", "gaitcast.daemon", "gaitcast.clients"))}
+
+
+def test_python_children_start_through_python_command():
+    """Every Python child of the package starts with ``-P`` (gaitcast.children.
+    python_command), so no working directory can shadow the installed package."""
+    import importlib
+
+    offenders = []
+    for package in ("gaitcast", "gaitcast.models", "gaitcast.daemon", "gaitcast.clients", "gaitcast.protocol"):
+        for path in Path(importlib.import_module(package).__file__).parent.glob("*.py"):
+            for n, line in enumerate(path.read_text().splitlines(), 1):
+                if "sys.executable" in line and not (path.name == "children.py" and '"-P"' in line):
+                    offenders.append(f"{path.name}:{n}: {line.strip()}")
+    assert not offenders, offenders
+
+
+def test_a_python_child_imports_the_installed_package_even_from_the_checkout_root(project_root):
+    """From the checkout's root, whose ``gaitcast/`` folder holds only the top
+    package, a child without ``-P`` would import that folder (and fail on
+    ``gaitcast.models`` after a regular install, as ``gaitcast bench`` did)."""
+    from gaitcast.children import python_command
+
+    code = "import gaitcast.models; print(gaitcast.models.__file__)"
+    out = subprocess.run(python_command("-c", code), cwd=project_root, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == gaitcast.models.__file__
+
+
 def test_clients_depend_on_protocol_only():
     import gaitcast.clients
 

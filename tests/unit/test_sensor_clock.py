@@ -45,7 +45,7 @@ def test_restart_continues_after_the_gap():
 
 def test_host_map_tracks_offset_and_drift():
     rng = np.random.default_rng(0)
-    drift = 50e-6  # the sensor's clock runs 50 ppm slow
+    drift = 50e-6  # the sensor's clock runs 50 ppm slow: drift_ppm -50
     sensor_s = np.arange(0, 40, 0.005)
     true_host_ns = 1e12 + sensor_s * (1 + drift) * 1e9
     receive = true_host_ns + rng.exponential(2e6, len(sensor_s)) + 0.2e6  # 0.2 ms + queueing
@@ -55,7 +55,7 @@ def test_host_map_tracks_offset_and_drift():
     assert np.all(mapped <= receive)
     tail = slice(-2000, None)
     assert np.abs(mapped[tail] - true_host_ns[tail]).max() < 0.5e6  # within 0.5 ms of the truth
-    assert abs(m.drift_ppm - 50.0) < 10.0
+    assert abs(m.drift_ppm + 50.0) < 10.0
 
 
 def test_an_accepted_forward_jump_that_the_next_timestamps_contradict_is_undone():
@@ -104,3 +104,64 @@ def test_filter_loop_quantised_stamps_are_neither_gaps_nor_corrupt():
     for s in slow:
         tl.accept(int(s))
     assert tl.rejected == 0 and tl.duplicates > 0
+
+
+def _emulated_line(seconds: float, drift_ppm: float, faults: bool, filter_rate: float | None, seed: int = 0, rate: float = 200.0):
+    """A 3-Space's stream as the driver meets it: u32 microsecond timestamps of a
+    clock ``drift_ppm`` fast, stamped at the last ``filter_rate`` tick (None: at
+    the packet's own time, as the emulator does by default), arriving
+    after a queueing delay with rare stalls, in order; with ``faults`` the
+    emulator's fault line (a byte of 1 in 200 timestamps corrupted, 1 in 1000
+    packets lost, 1 in 1000 duplicated, a backlog of 2 s read at once at connect).
+    Yields (raw timestamp, receive ns, host ns of the stamped instant or None for
+    a corrupted one)."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * rate)
+    due = 5.0 + np.arange(n) / rate
+    elapsed = due * (1 + drift_ppm * 1e-6)
+    if filter_rate:
+        elapsed = np.floor(elapsed * filter_rate + 1e-9) / filter_rate
+    truth = elapsed / (1 + drift_ppm * 1e-6)
+    raw = (123_456_789 + np.round(elapsed * 1e6).astype(np.int64)) % U32
+    delay = 1e-4 + rng.exponential(5e-4, n)
+    stalls = rng.random(n) < 0.002
+    delay[stalls] += rng.uniform(0.005, 0.05, stalls.sum())
+    receive = np.maximum.accumulate(due + delay)
+    if faults:
+        receive[:400] = receive[400]
+    for i in range(n):
+        if faults and rng.random() < 0.001:
+            continue
+        stamp, true_ns = int(raw[i]), int(truth[i] * 1e9)
+        if faults and rng.random() < 0.005:
+            stamp ^= int(rng.integers(1, 256)) << int(8 * rng.integers(0, 4))
+            true_ns = None
+        for _ in range(2 if faults and rng.random() < 0.001 else 1):
+            yield stamp, int(receive[i] * 1e9), true_ns
+
+
+@pytest.mark.parametrize("drift, faults, filter_rate, tolerance_ppm, settle_s", [
+    (0.0, True, None, 20.0, 10.0), (80.0, False, None, 5.0, 10.0), (80.0, True, None, 5.0, 10.0),
+    (80.0, True, 250.0, 5.0, 30.0), (0.0, True, 250.0, 20.0, 30.0),
+])
+def test_ten_minutes_of_a_faulty_line_keep_the_clock_true(drift, faults, filter_rate, tolerance_ppm, settle_s):
+    """Ten emulated minutes at 200 Hz: the drift estimate within tolerance of the
+    truth, and every good sample's mapped time within 1 ms of the host time of
+    the instant it was stamped at, once settled (10 s; 30 s, the fit's history,
+    with filter-tick stamps, whose sawtooth the line must have seen bottom out).
+    A least-squares line through the windows' minima (before) drifted 140 ppm and
+    mapped samples 270 ms off under the same faults."""
+    tl, clock = SensorTimeline(1 / 200.0), HostClockMap()
+    worst, start = 0.0, None
+    for stamp, receive_ns, true_ns in _emulated_line(600.0, drift, faults, filter_rate):
+        t = tl.accept(stamp)
+        if t is None:
+            continue
+        mapped = clock.update(t, receive_ns)
+        assert mapped <= receive_ns + 1_000  # never after it arrived (1 ns a packet of a backlog read at once)
+        start = receive_ns if start is None else start
+        if true_ns is not None and receive_ns - start > settle_s * 1e9:
+            worst = max(worst, abs(mapped - true_ns) / 1e6)
+    assert abs(clock.drift_ppm - drift) <= tolerance_ppm, clock.drift_ppm
+    assert worst < 1.0, worst
+    assert clock.windows == 30 and clock.residual_us < 1000.0  # below a filter tick's sawtooth

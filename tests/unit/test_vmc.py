@@ -63,6 +63,12 @@ def test_a_stream_without_humanoid_bones_is_refused():
         VmcEncoder(list(canonical.JOINTS), OFFSETS, 3)
 
 
+def test_unity_names_are_the_canonical_bodys_table():
+    from gaitcast.protocol.vmc import unity_bone
+
+    assert [unity_bone(j) for j in canonical.JOINTS] == [canonical.unity_name(j) for j in canonical.JOINTS]
+
+
 def test_targets_and_routes():
     assert parse_target("10.0.0.5:39540") == ("10.0.0.5", 39540)
     assert parse_target("studio-pc") == ("studio-pc", 39539)
