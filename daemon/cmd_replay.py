@@ -204,6 +204,20 @@ def replay(args: argparse.Namespace) -> dict[str, Any]:
     first_ns = last_ns = None
     t0 = time.monotonic()
     warmed = t0 - t_start
+
+    def send(frame) -> None:
+        nonlocal frames
+        if frames % meta_every == 0:
+            if reader.sensor_info is not None:  # the sensor's identity as recorded so far
+                meta["sensor_serial"] = reader.sensor_info.serial
+            out.send("meta", meta)
+        fields = pose_fields(frame, session, offset)
+        fields["t_publish_ns"] = fields["t_capture_ns"]
+        out.send("pose", fields)
+        if with_imu:
+            out.send("imu", imu_fields(frame))
+        frames += 1
+
     try:
         for event in reader.events():
             if isinstance(event, ImuSample):
@@ -220,25 +234,11 @@ def replay(args: argparse.Namespace) -> dict[str, Any]:
                 if wait > 0:
                     time.sleep(wait)
             if isinstance(event, ImuSample):
-                done = pipe.push(event)
+                pipe.push(event, send)
             elif isinstance(event, Flush):
-                done = pipe.flush(event.now_ns)
+                pipe.flush(event.now_ns, send)
             elif isinstance(event, ReAnchor):
                 pipe.re_anchor(np.array(event.position, dtype=np.float64), event.heading)
-                continue
-            else:
-                continue
-            for frame in done:
-                if frames % meta_every == 0:
-                    if reader.sensor_info is not None:  # the sensor's identity as recorded so far
-                        meta["sensor_serial"] = reader.sensor_info.serial
-                    out.send("meta", meta)
-                fields = pose_fields(frame, session, offset)
-                fields["t_publish_ns"] = fields["t_capture_ns"]
-                out.send("pose", fields)
-                if with_imu:
-                    out.send("imu", imu_fields(frame))
-                frames += 1
     finally:
         out.close()
     st = reader.stats

@@ -9,6 +9,7 @@ frame's capture time, the start of the latency the daemon reports.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,6 +66,10 @@ class Frame:
     inference_ns: int
 
 
+Emit = Callable[[Frame], None]
+"""Where a pipeline hands each frame as it is made (valid until it returns)."""
+
+
 class Pipeline:
     """Decimation, features and reconstruction of one sensor's stream.
 
@@ -82,7 +87,6 @@ class Pipeline:
         # Decimated together: the feature channels, then the sensor's forward axis
         # (whose 30 Hz mean gives the yaw that keeps the heading from drifting).
         self.decimator = Decimator(self._c + 3, FRAME_RATE, max_gap=MAX_GAP_S)
-        self._row = np.zeros((1, self._c + 3))
         self._t = np.zeros(1)
         self._y = np.full(self._c, np.nan)
         self.seq = 0
@@ -109,29 +113,51 @@ class Pipeline:
         self.reconstructor.re_anchor(position, heading)
         self._reset_pending = True
 
-    def push(self, sample: ImuSample) -> list[Frame]:
-        """Add one sample; return the frames its arrival completed (usually none or
-        one; more after a short gap, each of the empty ones flagged)."""
-        row = self._row
-        row[0, : self._c] = imu_sample_channels(sample.accel[None], sample.gyro[None], sample.quat[None], self.features)[0]
-        row[0, self._c :] = sensor_forward(sample.quat[None])[0]
-        self._t[0] = sample.sensor_time
-        out = self.decimator.push(self._t, row)
-        # Bins closed by a discontinuity are from before the silence: stepped
-        # first, then the belief is reset for the first frame after it.
-        frames = self._frames(out, sample.receive_ns)
-        if self.decimator.discontinuities != self._discontinuities:
-            self._discontinuities = self.decimator.discontinuities
-            self.reset()
-        return frames
+    def push(self, sample: ImuSample, emit: Emit) -> None:
+        """Add one sample; ``emit`` each frame its arrival completes (usually none
+        or one; more after a short gap, each of the empty ones flagged)."""
+        self.push_many([sample], emit)
 
-    def flush(self, now_ns: int) -> list[Frame]:
+    def push_many(self, samples: list[ImuSample], emit: Emit) -> None:
+        """Add samples in order; ``emit`` each frame their arrivals complete, with
+        the receive time of the sample that completed it, as it is made: the same
+        frames as pushing them one by one (the channels are computed for all at
+        once: numpy's cost is per call, not per sample, and a 200 Hz stream pays
+        it on every sample)."""
+        if not samples:
+            return
+        accel = np.array([s.accel for s in samples])
+        quats = np.array([s.quat for s in samples])
+        rows = np.empty((len(samples), self._c + 3))
+        rows[:, : self._c] = imu_sample_channels(accel, np.array([s.gyro for s in samples]), quats, self.features)
+        rows[:, self._c :] = sensor_forward(quats)
+        for i, sample in enumerate(samples):
+            self._t[0] = sample.sensor_time
+            out = self.decimator.push(self._t, rows[i : i + 1])
+            # Bins closed by a discontinuity are from before the silence: stepped
+            # first, then the belief is reset for the first frame after it.
+            self._frames(out, sample.receive_ns, emit)
+            if self.decimator.discontinuities != self._discontinuities:
+                self._discontinuities = self.decimator.discontinuities
+                self.reset()
+
+    @property
+    def next_frame_at(self) -> float | None:
+        """The sensor time (s) from which a sample completes the open frame: the
+        end of its bin (None before the first sample)."""
+        return self.decimator.bin_end
+
+    def flush(self, now_ns: int, emit: Emit) -> None:
         """Close the open bin now (the sensor went silent: its last frame should
-        not wait for the next sample, which may never come)."""
-        return self._frames(self.decimator.flush(), now_ns)
+        not wait for the next sample, which may never come); ``emit`` its frame."""
+        self._frames(self.decimator.flush(), now_ns, emit)
 
-    def _frames(self, out: Frames, capture_ns: int) -> list[Frame]:
-        return [self._frame(out.times[i], out.values[i], int(out.counts[i]), capture_ns) for i in range(len(out))]
+    def _frames(self, out: Frames, capture_ns: int, emit: Emit) -> None:
+        # One at a time: a frame's pose is a view of the reconstructor's buffers,
+        # which the next frame overwrites (a list of several, as after a short
+        # gap, would all have carried the last one's pose).
+        for i in range(len(out)):
+            emit(self._frame(out.times[i], out.values[i], int(out.counts[i]), capture_ns))
 
     def _frame(self, t: float, values: np.ndarray, count: int, capture_ns: int) -> Frame:
         flags = 0

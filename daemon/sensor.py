@@ -99,6 +99,10 @@ class _Stream2x:
         return [(r.timestamp or 0, struct.unpack(STREAM_FORMAT, r.data)) for r in responses]
 
 
+WAKE_BATCH = 64
+"""Samples after which a waiting :meth:`ThreeSpaceSensor.read` wakes anyway."""
+
+
 class SensorState(str, enum.Enum):
     CONNECTING = "connecting"
     STREAMING = "streaming"
@@ -236,6 +240,7 @@ class ThreeSpaceSensor:
         self._samples: deque[ImuSample] = deque()
         self._buffer = buffer
         self._ready = threading.Condition()
+        self._wake_at: float | None = None  # read()'s: notify it only from this sensor time on
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_sample_ns: int | None = None
@@ -297,15 +302,25 @@ class ThreeSpaceSensor:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    def read(self, timeout: float) -> list[ImuSample]:
-        """Every sample received so far; waits up to ``timeout`` s for the first one."""
+    def read(self, timeout: float, wake_at: float | None = None) -> list[ImuSample]:
+        """Every sample received so far; waits up to ``timeout`` s for the first one,
+        or, with ``wake_at`` (sensor seconds), for one at or after that time (the
+        one that completes a frame; or ``WAKE_BATCH`` samples): the caller then
+        wakes once a frame, not once a sample, with no frame later for it.
+        Returns what arrived (possibly nothing) when the time is up."""
         deadline = time.monotonic() + timeout
         with self._ready:
-            while not self._samples:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return []
-                self._ready.wait(left)
+            self._wake_at = wake_at
+            try:
+                while not self._samples or not (
+                    wake_at is None or self._samples[-1].sensor_time >= wake_at - 1e-9 or len(self._samples) >= WAKE_BATCH
+                ):
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        break
+                    self._ready.wait(left)
+            finally:
+                self._wake_at = None
             out = list(self._samples)
             self._samples.clear()
         return out
@@ -566,4 +581,5 @@ class ThreeSpaceSensor:
                 self._own.dropped += 1
             self._samples.append(sample)
             self._own.samples += 1
-            self._ready.notify()
+            if self._wake_at is None or t >= self._wake_at - 1e-9 or len(self._samples) >= WAKE_BATCH:
+                self._ready.notify()

@@ -259,7 +259,7 @@ class Daemon:
         old = self.pipeline
         pipe = Pipeline(model, self.config.runtime)
         pipe.warm_up()
-        self._publish_all(old.flush(time.monotonic_ns()))  # the old model's last, open frame
+        old.flush(time.monotonic_ns(), self._publish)  # the old model's last, open frame
         pipe.seq, pipe.epoch, pipe.empty_frames = old.seq, old.epoch, old.empty_frames  # its first frame is a reset: epoch + 1
         pipe.re_anchor(old.reconstructor.root_position.copy(), old.reconstructor.heading)
         self.pipeline, self.model, self.model_spec = pipe, model, spec
@@ -315,17 +315,18 @@ class Daemon:
             now = time.monotonic()
             if duration is not None and now - self.started >= duration:
                 break
-            samples = sensor.read(timeout=max(0.0, min(next_tick - now, TICK_S)))
+            # Woken by the sample that completes a frame, not by every sample.
+            samples = sensor.read(timeout=max(0.0, min(next_tick - now, TICK_S)), wake_at=self.pipeline.next_frame_at)
             self._record(samples)
-            for sample in samples:
-                self._guarded("processing a sample", lambda: self._publish_all(self.pipeline.push(sample)))
+            if samples:
+                self._guarded("processing samples", lambda: self.pipeline.push_many(samples, self._publish))
             if samples:
                 last_sample_ns = samples[-1].receive_ns
             elif last_sample_ns and time.monotonic_ns() - last_sample_ns > silent_after_ns:
                 # The sensor went silent: publish its last frame now, not when (if) it is back.
                 flush_ns = time.monotonic_ns()
                 self._record_flush(flush_ns)
-                self._guarded("closing the last frame", lambda: self._publish_all(self.pipeline.flush(flush_ns)))
+                self._guarded("closing the last frame", lambda: self.pipeline.flush(flush_ns, self._publish))
                 last_sample_ns = 0
             now = time.monotonic()
             if now >= next_tick:
@@ -365,10 +366,6 @@ class Daemon:
             if kind not in self._error_kinds:
                 self._error_kinds.add(kind)
                 log.exception("%s (counted in status.errors; later ones of this kind are not logged)", kind)
-
-    def _publish_all(self, frames: list[Frame]) -> None:
-        for frame in frames:
-            self._publish(frame)
 
     def _publish(self, frame: Frame) -> None:
         fields = pose_fields(frame, self.session, time.time_ns() - time.monotonic_ns())

@@ -1,7 +1,12 @@
 """``gaitcast bench``: how fast the runtime is, by model size (the paper's Table 2).
 
-    gaitcast bench            # a table beside the paper's figures
-    gaitcast bench --json     # one JSON object
+    gaitcast bench                  # a table beside the paper's figures
+    gaitcast bench --json           # one JSON object
+    gaitcast bench --bundled-only   # the bundled models only (no training, no data folder)
+
+Each bundled model is timed with each runtime estimator (``bundled`` rows:
+``{"model", "estimator", "states", "p50_us", "p99_us"}``; the estimator is the
+HMM forward pass, ``hmm``, so far).
 
 Models of 500 to 10,000 training frames are trained here from real takes
 (walking; walking and running; then turns and standing takes too, where the
@@ -35,7 +40,7 @@ from gaitcast.errors import DataError
 from gaitcast.models.hmm import HierarchicalModel
 from gaitcast.models.progress import progress
 from gaitcast.models.runtime import Reconstructor, RuntimeConfig
-from gaitcast.models.samples import resolve_model
+from gaitcast.models.samples import BUNDLED_MODELS, resolve_bvh, resolve_model
 
 # frames -> (motion set, seconds) from method.md section 9, Table 2 (i7-6700).
 PAPER = {500: ("W", 0.025), 1000: ("W", 0.039), 2000: ("W", 0.073), 4000: ("W", 0.124), 5000: ("W-R", 0.292), 10000: ("W-R-J-H", 0.758)}
@@ -58,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=os.environ.get("GAITCAST_DATA", os.path.join("..", "shared", "data")), help="motion-capture folder with bandai-namco-2/ (default $GAITCAST_DATA or ../shared/data)")
     p.add_argument("--frames", type=int, default=600, help="frames timed per model (default 600)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--bundled-only", action="store_true", help="time the bundled models only (no model-size sweep, no data folder needed)")
     return p
 
 
@@ -104,20 +110,36 @@ def warmup_seconds(model_path: str) -> dict:
         return {"cold": round(cold, 2), "cached": round(run(), 2)}
 
 
+def bundled_rows(y: np.ndarray) -> list[dict]:
+    """One row per bundled model and runtime estimator, timed over ``y`` (F, D)."""
+    rows = []
+    for name in BUNDLED_MODELS:
+        model = HierarchicalModel.load(resolve_model(name))
+        seconds = time_steps(model, y)
+        rows.append({
+            "model": name, "estimator": "hmm", "states": model.num_states,
+            "p50_us": round(float(np.percentile(seconds, 50)) * 1e6, 1),
+            "p99_us": round(float(np.percentile(seconds, 99)) * 1e6, 1),
+        })
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    bvh_dir = os.path.join(args.data, "bandai-namco-2", "bvh")
-    files = sorted(glob.glob(os.path.join(bvh_dir, "*.bvh")))
-    if not files:
-        raise DataError(f"{bvh_dir}: no BVH takes (the small models are trained from them; set --data or GAITCAST_DATA)")
-    default_path = resolve_model("default")
-    base = HierarchicalModel.load(default_path)
     from gaitcast.models.training import TrainConfig, prepare_take
 
-    probe = prepare_take([f for f in files if "_walk_normal_" in f][0], 0, TrainConfig())
+    default_path = resolve_model("default")
+    base = HierarchicalModel.load(default_path)
+    # The bundled walk (a Bandai-Namco take the default never saw) is the input.
+    probe = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig())
     y = np.tile(probe.y, (int(np.ceil(args.frames / len(probe.y))), 1))[: args.frames]
+    bundled = bundled_rows(y)
+    bvh_dir = os.path.join(args.data, "bandai-namco-2", "bvh")
+    files = sorted(glob.glob(os.path.join(bvh_dir, "*.bvh")))
+    if not files and not args.bundled_only:
+        raise DataError(f"{bvh_dir}: no BVH takes (the small models are trained from them; set --data or GAITCAST_DATA, or --bundled-only)")
     rows = []
-    sizes = [("small", n) for n in SMALL] + [("large", n) for n in LARGE]
+    sizes = [] if args.bundled_only else [("small", n) for n in SMALL] + [("large", n) for n in LARGE]
     for kind, n in progress(sizes, desc="benchmarking", unit="model", enabled=not args.json and sys.stderr.isatty()):
         if kind == "small":
             pool = [f for f in files if any(p in os.path.basename(f) for p in _PATTERNS[PAPER[n][0]])]
@@ -142,12 +164,16 @@ def main(argv: list[str] | None = None) -> int:
             row["paper_motions"] = PAPER[n][0]
         rows.append(row)
         del model
-    report = {"inference": rows, "warmup_s": warmup_seconds(default_path), "rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1), "frames_timed": args.frames}
+    report = {"bundled": bundled, "inference": rows, "warmup_s": warmup_seconds(default_path), "rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1), "frames_timed": args.frames}
     if args.json:
         json.dump(report, sys.stdout)
         sys.stdout.write("\n")
         return 0
-    print(f"{'frames':>9}{'states':>9}{'segments':>9}{'p50 us':>10}{'p99 us':>10}   paper (i7-6700, per pose)")
+    print(f"{'model':>10}{'estimator':>10}{'states':>9}{'p50 us':>10}{'p99 us':>10}")
+    for r in bundled:
+        print(f"{r['model']:>10}{r['estimator']:>10}{r['states']:>9}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}")
+    if rows:
+        print(f"\n{'frames':>9}{'states':>9}{'segments':>9}{'p50 us':>10}{'p99 us':>10}   paper (i7-6700, per pose)")
     for r in rows:
         paper = f"{r['paper_s'] * 1e6:>9.0f} us ({r['paper_motions']})" if "paper_s" in r else ""
         print(f"{r['frames']:>9}{r['states']:>9}{r['segments']:>9}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}   {paper}")

@@ -93,6 +93,14 @@ class Decimator:
         self._next_index = 0  # first frame number after a discontinuity
         self._empty = Frames.concatenate([], channels)  # returned when nothing closed (read-only by convention)
 
+    @property
+    def bin_end(self) -> float | None:
+        """Where the open bin ends, seconds: the first sample at or after this time
+        closes it (None while no bin is open)."""
+        if self._k is None or self.origin is None:
+            return None
+        return self.origin + (self._k + 0.5) / self.rate
+
     def _bin(self, t: np.ndarray) -> np.ndarray:
         return np.floor((t - self.origin) * self.rate + 0.5).astype(np.int64)
 

@@ -230,3 +230,20 @@ def test_a_late_joiners_first_message_is_the_meta(stack):
         firsts = _first_topics(s.endpoint, 12)
         firsts += _first_topics(s.endpoint, 4, prefix=b"gaitcast/ped01/")
     assert firsts == [b"gaitcast/ped01/meta"] * 16
+
+
+def test_bench_runs_from_the_checkout_root(project_root):
+    """The installed ``gaitcast bench`` started in the checkout's root: its warm-up
+    children (``python -P -c``) import the installed package, not the checkout's
+    ``gaitcast/`` folder (which, after a regular install, has no ``models``). CI
+    runs this against the wheel too. One row per bundled model."""
+    from pathlib import Path
+
+    script = Path(sys.executable).parent / "gaitcast"
+    out = subprocess.run([str(script), "bench", "--bundled-only", "--frames", "30", "--json"], cwd=project_root,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads(out.stdout)
+    assert [(r["model"], r["estimator"]) for r in report["bundled"]] == [("default", "hmm"), ("bandai-nc", "hmm")]
+    assert all(0 < r["p50_us"] <= r["p99_us"] and r["states"] > 10_000 for r in report["bundled"])
+    assert report["warmup_s"]["cold"] > 0 and report["warmup_s"]["cached"] > 0 and report["inference"] == []

@@ -27,13 +27,24 @@ def samples(stream, keep=None):
 
 
 def run(pipe, source):
-    return [f for s in source for f in pipe.push(s)]
+    """Every frame the samples complete (their scalars and features; a frame's
+    pose is valid only while it is being emitted)."""
+    out = []
+    for s in source:
+        pipe.push(s, out.append)
+    return out
+
+
+def flushed(pipe, now_ns):
+    out = []
+    pipe.flush(now_ns, out.append)
+    return out
 
 
 def test_frames_are_contiguous_and_their_features_are_trainings(small_model, stream):
     model, _ = small_model
     pipe = Pipeline(model)
-    frames = run(pipe, samples(stream)) + pipe.flush(0)
+    frames = run(pipe, samples(stream)) + flushed(pipe, 0)
     _, expected = imu_features(stream, TrainConfig.of_model(model).features, origin=float(stream.t[0]))
     assert [f.seq for f in frames] == list(range(len(frames))) and len(frames) == len(expected)
     got = np.array([f.features for f in run(Pipeline(model), samples(stream))] + [frames[-1].features])
@@ -61,3 +72,78 @@ def test_a_long_silence_resets_on_the_first_frame_after_it(small_model, stream):
     assert after.epoch == 1 and frames[resets[1] - 1].epoch == 0
     assert [f.seq for f in frames] == list(range(len(frames)))  # seq counts frames, not time
     assert not any(f.flags & FLAG_NO_SAMPLES for f in frames)
+
+
+def _frame_key(f):
+    return (f.seq, f.sensor_time, f.capture_ns, f.samples, f.flags, f.epoch, f.features.tobytes(), f.pose.rotations.tobytes(), f.pose.root_position.tobytes())
+
+
+def test_batches_of_samples_give_the_frames_of_one_by_one(small_model, stream):
+    """The daemon pushes each read's samples at once (uneven batches, a silence
+    and a gap among them): the same frames, bit for bit, each with the receive
+    time of the sample that completed it, as pushing them one by one (replay)."""
+    model, _ = small_model
+    source = list(samples(stream, keep=lambda t: not (3.0 < t < 3.2 or 6.0 < t < 7.5)))
+    one = Pipeline(model)
+    expected, got = [], []
+    for s in source:
+        one.push(s, lambda f: expected.append(_frame_key(f)))
+    batched, i = Pipeline(model), 0
+    rng = np.random.default_rng(1)
+    while i < len(source):
+        n = int(rng.integers(1, 15))
+        batched.push_many(source[i : i + n], lambda f: got.append(_frame_key(f)))
+        i += n
+    assert got == expected and len(got) > 200
+    # A short gap's empty frames each carry their own pose (a list of frames
+    # made before any was used would all have shown the last one's).
+    gap = [k for k in expected[85:100]]
+    assert len({k[7] for k in gap}) == len(gap)
+
+
+def test_next_frame_at_is_where_the_open_bin_ends(small_model, stream):
+    model, _ = small_model
+    pipe = Pipeline(model)
+    assert pipe.next_frame_at is None
+    src = list(samples(stream))
+    assert run(pipe, src[:1]) == []
+    end = pipe.next_frame_at
+    assert end == pytest.approx(src[0].sensor_time + 0.5 / 30)
+    before = [s for s in src[1:] if s.sensor_time < end]
+    assert run(pipe, before) == []  # samples of the open bin complete nothing
+    first_after = src[1 + len(before)]
+    assert first_after.sensor_time >= end and len(run(pipe, [first_after])) == 1
+
+
+def test_read_wakes_on_the_sample_that_completes_a_frame():
+    """``read(wake_at=T)`` sleeps through the samples before T and returns with
+    the first at or after it (the reader thread notifies only then)."""
+    import threading
+    import time
+
+    from gaitcast.daemon.sensor import ThreeSpaceSensor
+
+    sensor = ThreeSpaceSensor("/dev/null", rate=1000.0)
+    stop = threading.Event()
+
+    def feed() -> None:  # the reader thread's side: 1 kHz packets
+        for i in range(2000):
+            if stop.is_set():
+                return
+            sensor._on_packet(1000 * i, (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0), time.monotonic_ns())
+            time.sleep(0.001)
+
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    try:
+        first = sensor.read(timeout=2.0)
+        assert first
+        wake_at = first[-1].sensor_time + 0.05
+        got = sensor.read(timeout=2.0, wake_at=wake_at)
+        times = [s.sensor_time for s in got]
+        assert times[-1] >= wake_at - 1e-9 and len(times) >= 30  # it slept through ~50 samples
+        assert sum(t >= wake_at - 1e-9 for t in times) <= 3  # and woke at the first after T
+        assert sensor.read(timeout=0.05, wake_at=1e9) != []  # the time is up: what arrived
+    finally:
+        stop.set()
+        feeder.join(2)
