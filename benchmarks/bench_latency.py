@@ -81,7 +81,7 @@ def run(subscribers: int, seconds: float) -> dict:
             "missed": missed,
             "daemon_ms": percentiles(daemon_ms),
             "end_to_end_ms": percentiles(e2e_ms),
-            "status": {k: status.get(k) for k in ("inference_ms_p50", "inference_ms_p99", "latency_ms_p50", "latency_ms_p99", "output_rate_hz", "subscribers")},
+            "status": {k: status.get(k) for k in ("inference_ms_p50", "inference_ms_p99", "latency_ms_p50", "latency_ms_p99", "stage_ms_p50", "stage_ms_p99", "output_rate_hz", "subscribers")},
         }
     finally:
         for s in socks:
@@ -107,6 +107,8 @@ def main() -> None:
         print(f"{r['subscribers']:3d} subscribers: sample -> sent p50 {d['p50']} ms, p99 {d['p99']} ms (max {d['max']}); "
               f"sample -> received p50 {e['p50']} ms, p99 {e['p99']} ms; inference p50 {s['inference_ms_p50']} ms, "
               f"p99 {s['inference_ms_p99']} ms; {r['frames_per_subscriber']} frames each, {r['missed']} missed")
+        budget = ", ".join(f"{k} {s['stage_ms_p50'].get(k, 0):.3f}/{s['stage_ms_p99'].get(k, 0):.3f}" for k in s.get("stage_ms_p50", {}))
+        print(f"    daemon budget p50/p99 ms: {budget}")
 
 
 if __name__ == "__main__":

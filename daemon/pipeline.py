@@ -53,6 +53,9 @@ class Frame:
         heading reset, a model reload).
     inference_ns : int
         Time the reconstructor took for this frame.
+    made_ns : int
+        Host monotonic ns at which the pipeline began this frame (its samples
+        decimated; the latency budget's end of decimation).
     """
 
     seq: int
@@ -64,6 +67,7 @@ class Frame:
     flags: int
     epoch: int
     inference_ns: int
+    made_ns: int = 0
 
 
 Emit = Callable[[Frame], None]
@@ -165,6 +169,7 @@ class Pipeline:
             flags |= FLAG_RESET
             self.epoch += 1 if self.seq else 0
             self._reset_pending = False
+        made_ns = time.monotonic_ns()
         started = time.perf_counter_ns()
         if count:
             y = imu_frame_features(values[None, : self._c], self.features)[0]
@@ -177,6 +182,6 @@ class Pipeline:
         took = time.perf_counter_ns() - started
         if pose.confidence < LOW_CONFIDENCE:
             flags |= FLAG_LOW_CONFIDENCE
-        frame = Frame(self.seq, float(t), capture_ns, count, y, pose, flags, self.epoch, took)
+        frame = Frame(self.seq, float(t), capture_ns, count, y, pose, flags, self.epoch, took, made_ns)
         self.seq += 1
         return frame

@@ -43,6 +43,13 @@ log = logging.getLogger(__name__)
 
 TICK_S = 1.0 / FRAME_RATE
 
+STAGES = ("queue", "decimate", "inference", "encode", "send")
+"""A frame's way out, in order (``status.stage_ms_*``): ``queue``, from the arrival
+of the sample that completes it (its read from the port) to the loop getting it;
+``decimate``, the sample channels and the decimation, up to the frame's start;
+``inference``, the reconstruction; ``encode``, the pose message built and packed;
+``send``, handed to ZeroMQ."""
+
 
 def meta_fields(model: HierarchicalModel, model_spec: str, subject: str, session: str, features: list[str], hips: int) -> dict[str, Any]:
     """The ``meta`` message of a daemon serving ``model``."""
@@ -154,6 +161,9 @@ class Daemon:
         self.sensor: ThreeSpaceSensor | None = None
         self.latency_ms = Percentiles()
         self.inference_ms = Percentiles()
+        self.stage_ms = {stage: Percentiles() for stage in STAGES}
+        """The latency budget: per stage of a frame's way out, its last 300 times."""
+        self._woke_ns = 0  # when the loop last got samples from the sensor
         self.frames = 0
         self.errors = 0
         """Unexpected errors survived by the loop (``status.errors``)."""
@@ -317,6 +327,7 @@ class Daemon:
                 break
             # Woken by the sample that completes a frame, not by every sample.
             samples = sensor.read(timeout=max(0.0, min(next_tick - now, TICK_S)), wake_at=self.pipeline.next_frame_at)
+            self._woke_ns = time.monotonic_ns()
             self._record(samples)
             if samples:
                 self._guarded("processing samples", lambda: self.pipeline.push_many(samples, self._publish))
@@ -368,11 +379,20 @@ class Daemon:
                 log.exception("%s (counted in status.errors; later ones of this kind are not logged)", kind)
 
     def _publish(self, frame: Frame) -> None:
-        fields = pose_fields(frame, self.session, time.time_ns() - time.monotonic_ns())
+        encoding = time.monotonic_ns()
+        fields = pose_fields(frame, self.session, time.time_ns() - encoding)
         fields["t_publish_ns"] = time.time_ns()
-        self.publisher.send("pose", fields)
-        self.latency_ms.add((time.monotonic_ns() - frame.capture_ns) / 1e6)
+        message = wire.encode(self.publisher.subject, "pose", fields)
+        sending = time.monotonic_ns()
+        self.publisher.send_frames(message)
+        sent = time.monotonic_ns()
+        self.latency_ms.add((sent - frame.capture_ns) / 1e6)
         self.inference_ms.add(frame.inference_ns / 1e6)
+        # A silence's last frame is closed by the loop, not by a sample: no queue.
+        woke = max(self._woke_ns, frame.capture_ns)
+        for stage, ns in (("queue", woke - frame.capture_ns), ("decimate", frame.made_ns - woke), ("inference", frame.inference_ns),
+                          ("encode", sending - encoding), ("send", sent - sending)):
+            self.stage_ms[stage].add(max(ns, 0) / 1e6)
         if self.config.publish.imu:
             self.publisher.send("imu", imu_fields(frame))
         if self.vmc is not None:
@@ -406,6 +426,8 @@ class Daemon:
             "inference_ms_p99": round(inf[1], 3),
             "latency_ms_p50": round(lat[0], 3),
             "latency_ms_p99": round(lat[1], 3),
+            "stage_ms_p50": {stage: round(p.summary()[0], 3) for stage, p in self.stage_ms.items()},
+            "stage_ms_p99": {stage: round(p.summary()[1], 3) for stage, p in self.stage_ms.items()},
             "subscribers": self.publisher.subscriptions,
             "last_error": self.sensor.last_error or "",
             "vmc_send_errors": self.vmc.send_errors if self.vmc is not None else 0,

@@ -167,6 +167,8 @@ FIELDS: dict[str, dict[str, Any]] = {
         "inference_ms_p99": 0.0,
         "latency_ms_p50": 0.0,
         "latency_ms_p99": 0.0,
+        "stage_ms_p50": {},
+        "stage_ms_p99": {},
         "subscribers": 0,
         "last_error": "",
         "recording": False,

@@ -247,3 +247,24 @@ def test_bench_runs_from_the_checkout_root(project_root):
     assert [(r["model"], r["estimator"]) for r in report["bundled"]] == [("default", "hmm"), ("bandai-nc", "hmm")]
     assert all(0 < r["p50_us"] <= r["p99_us"] and r["states"] > 10_000 for r in report["bundled"])
     assert report["warmup_s"]["cold"] > 0 and report["warmup_s"]["cached"] > 0 and report["inference"] == []
+
+
+def test_the_status_carries_the_latency_budget(stack):
+    """``status.stage_ms_*``: per stage of a frame's way out, queue, decimate,
+    inference, encode, send; together about the latency the daemon reports."""
+    s = stack()
+    with Subscriber(s.endpoint) as sub:
+        deadline = time.monotonic() + 30
+        status = None
+        while time.monotonic() < deadline:
+            out = sub.receive(timeout=0.5)
+            if isinstance(out, Message) and out.kind == "status" and out["frames"] >= 90:
+                status = out.fields
+                break
+    assert status is not None, "no status after 90 frames"
+    p50, p99 = status["stage_ms_p50"], status["stage_ms_p99"]
+    assert list(p50) == list(p99) == ["queue", "decimate", "inference", "encode", "send"]
+    assert all(0 <= p50[k] <= p99[k] for k in p50)
+    assert p50["inference"] == status["inference_ms_p50"] and p50["inference"] > 0
+    total = sum(p50.values())
+    assert 0.5 * status["latency_ms_p50"] <= total <= 1.5 * status["latency_ms_p50"] + 0.2, (p50, status["latency_ms_p50"])
