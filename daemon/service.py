@@ -331,7 +331,6 @@ class Daemon:
             self._record(samples)
             if samples:
                 self._guarded("processing samples", lambda: self.pipeline.push_many(samples, self._publish))
-            if samples:
                 last_sample_ns = samples[-1].receive_ns
             elif last_sample_ns and time.monotonic_ns() - last_sample_ns > silent_after_ns:
                 # The sensor went silent: publish its last frame now, not when (if) it is back.
