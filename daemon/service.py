@@ -75,13 +75,6 @@ def meta_fields(model: HierarchicalModel, model_spec: str, subject: str, session
     }
 
 
-def _vmc_target(text: str) -> tuple[str, int]:
-    try:
-        return parse_target(text)
-    except ValueError as e:
-        raise ConfigError(f"vmc.to: {e}") from None
-
-
 def pose_fields(frame: Frame, session: str, realtime_offset: int) -> dict[str, Any]:
     """The ``pose`` message of ``frame``, without ``t_publish_ns`` (the caller
     appends it last). The live daemon and ``gaitcast replay`` both build poses here.
@@ -216,7 +209,7 @@ class Daemon:
         for endpoint in self.publisher.endpoints:
             log.info("publishing gaitcast/%s/ on %s", cfg.subject, endpoint)
         if cfg.vmc.to:
-            self.vmc = VmcSender([_vmc_target(t) for t in cfg.vmc.to])
+            self.vmc = VmcSender([parse_target(t) for t in cfg.vmc.to])  # load_config checked them
             self.vmc.use(meta)
             log.info("sending VMC to %s", ", ".join(cfg.vmc.to))
         if cfg.control.bind:

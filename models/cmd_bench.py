@@ -89,16 +89,17 @@ def small_model(files: list[str], frames: int, base: HierarchicalModel) -> Hiera
     return model
 
 
-def time_steps(model: HierarchicalModel, y: np.ndarray) -> np.ndarray:
-    """Seconds per :meth:`Reconstructor.step` over ``y`` (F, D), after warm-up."""
+def time_steps(model: HierarchicalModel, y: np.ndarray) -> dict[str, float]:
+    """``p50_us`` and ``p99_us`` of one :meth:`Reconstructor.step` over ``y`` (F,
+    D), after warm-up."""
     rec = Reconstructor(model, RuntimeConfig())
     rec.warm_up()
-    out = np.empty(len(y))
+    seconds = np.empty(len(y))
     for t in range(len(y)):
         start = time.perf_counter()
         rec.step(y[t])
-        out[t] = time.perf_counter() - start
-    return out
+        seconds[t] = time.perf_counter() - start
+    return {f"p{q}_us": round(float(np.percentile(seconds, q)) * 1e6, 1) for q in (50, 99)}
 
 
 def warmup_seconds(model_path: str) -> dict:
@@ -110,17 +111,13 @@ def warmup_seconds(model_path: str) -> dict:
         return {"cold": round(cold, 2), "cached": round(run(), 2)}
 
 
-def bundled_rows(y: np.ndarray) -> list[dict]:
-    """One row per bundled model and runtime estimator, timed over ``y`` (F, D)."""
+def bundled_rows(y: np.ndarray, default: HierarchicalModel) -> list[dict]:
+    """One row per bundled model and runtime estimator, timed over ``y`` (F, D)
+    (``default``: the bundled default, loaded already)."""
     rows = []
     for name in BUNDLED_MODELS:
-        model = HierarchicalModel.load(resolve_model(name))
-        seconds = time_steps(model, y)
-        rows.append({
-            "model": name, "estimator": "hmm", "states": model.num_states,
-            "p50_us": round(float(np.percentile(seconds, 50)) * 1e6, 1),
-            "p99_us": round(float(np.percentile(seconds, 99)) * 1e6, 1),
-        })
+        model = default if name == "default" else HierarchicalModel.load(resolve_model(name))
+        rows.append({"model": name, "estimator": "hmm", "states": model.num_states, **time_steps(model, y)})
     return rows
 
 
@@ -133,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     # The bundled walk (a Bandai-Namco take the default never saw) is the input.
     probe = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig())
     y = np.tile(probe.y, (int(np.ceil(args.frames / len(probe.y))), 1))[: args.frames]
-    bundled = bundled_rows(y)
+    bundled = bundled_rows(y, base)
     bvh_dir = os.path.join(args.data, "bandai-namco-2", "bvh")
     files = sorted(glob.glob(os.path.join(bvh_dir, "*.bvh")))
     if not files and not args.bundled_only:
@@ -150,14 +147,12 @@ def main(argv: list[str] | None = None) -> int:
         else:
             copies = max(1, int(np.ceil(n / base.meta["summary"]["frames"])))
             model = base.tiled(copies) if copies > 1 else base
-        seconds = time_steps(model, y)
         row = {
             "frames": int(model.meta.get("summary", {}).get("frames", n)),
             "nominal_frames": n,
             "states": model.num_states,
             "segments": int(len(model.arrays["segment_start"])),
-            "p50_us": round(float(np.percentile(seconds, 50)) * 1e6, 1),
-            "p99_us": round(float(np.percentile(seconds, 99)) * 1e6, 1),
+            **time_steps(model, y),
         }
         if n in PAPER:
             row["paper_s"] = PAPER[n][1]

@@ -41,6 +41,9 @@ log = logging.getLogger(__name__)
 DEFAULT_PORT = 39539
 """VMC's default receiving port (the Marionette side)."""
 
+_XYZW = [1, 2, 3, 0]
+"""A w-first quaternion's components in OSC's (VMC's) order x, y, z, w."""
+
 _IMMEDIATELY = struct.pack(">Q", 1)
 """OSC timetag 1: process the bundle on arrival."""
 
@@ -157,15 +160,13 @@ class VmcEncoder:
         rot[:] = np.reshape(rotations, rot.shape)
         poses = self._poses
         half = 0.5 * float(heading)
-        # The root: on the floor under the hips, turned by the heading, in Unity's frame.
+        # The root: on the floor under the hips, turned by the heading; yaw(h) is
+        # (cos h/2, 0, sin h/2, 0), which to_unity_rotation makes (cos, 0, -sin, 0).
         poses[0] = (-float(root_position[0]), 0.0, float(root_position[2]), 0.0, -np.sin(half), 0.0, np.cos(half))
         bones = self._bone_joints
         poses[1:, :3] = self.local_positions[bones]
         poses[self._hips_row, :3] = (0.0, float(root_position[1]), 0.0)
-        poses[1:, 3] = rot[bones, 1]  # (w, x, y, z) -> Unity's (x, -y, -z, w)
-        poses[1:, 4] = -rot[bones, 2]
-        poses[1:, 5] = -rot[bones, 3]
-        poses[1:, 6] = rot[bones, 0]
+        poses[1:, 3:] = to_unity_rotation(rot[bones])[:, _XYZW]
         buf, at = self._buf, self._at
         struct.pack_into(">iiii", buf, at[0], 1, 3, 0, 1 if tracking else 0)
         struct.pack_into(">f", buf, at[1], float(t))
