@@ -94,6 +94,18 @@ def recorded_runtime(settings: dict, where: str = "recording") -> RuntimeConfig:
         raise DataError(f"{where}: recorded runtime settings: {e}") from None
 
 
+def recorded_rate(header: dict[str, Any], where: str = "recording") -> float:
+    """The sensor rate a recording's header names, Hz (what the model's anti-alias
+    filter is designed for); the sensor's default when it names none."""
+    from gaitcast.daemon.config import SensorConfig
+
+    rate = float((header.get("sensor") or {}).get("rate_hz") or 0.0)
+    if rate > 0:
+        return rate
+    log.warning("%s names no sensor rate: replaying as %g Hz", where, SensorConfig.rate_hz)
+    return SensorConfig.rate_hz
+
+
 def choose_model(requested: str | None, header: dict[str, Any]) -> tuple[str, str]:
     """(model spec, why) for a replay of a recording with ``header``."""
     if requested:
@@ -177,7 +189,7 @@ def replay(args: argparse.Namespace) -> dict[str, Any]:
     publish = h.get("publish") or {}
     with_imu = bool(publish.get("imu", True))
     meta_every = max(1, round(float(publish.get("meta_interval_s", 1.0)) * FRAME_RATE))
-    pipe = Pipeline(model, runtime)
+    pipe = Pipeline(model, runtime, sample_rate=recorded_rate(h, args.recording))
     pipe.warm_up()
     offset = int(h["started_wall_ns"]) - int(h["started_mono_ns"])
     meta = meta_fields(model, spec, subject, session, pipe.features.names, pipe.reconstructor.hips, pipe.reconstructor.estimator)

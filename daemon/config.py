@@ -369,6 +369,7 @@ def check_resources(config: DaemonConfig, where: str = "config") -> None:
     from gaitcast.models.hmm import HierarchicalModel
     from gaitcast.models.runtime import resolve_estimator
     from gaitcast.models.samples import resolve_model
+    from gaitcast.models.training import TrainConfig
 
     mistakes = []
     try:
@@ -380,6 +381,9 @@ def check_resources(config: DaemonConfig, where: str = "config") -> None:
             resolve_estimator(model, config.runtime.estimator)
         except ModelError as e:
             mistakes.append(f"runtime.estimator: {config.runtime.estimator!r} with the model {config.model.path}: {e}")
+        features = TrainConfig.of_model(model).features
+        if features.anti_alias_hz and not config.sensor.rate_hz > 2 * features.anti_alias_hz:
+            mistakes.append(f"sensor.rate_hz {config.sensor.rate_hz:g}: the model {config.model.path} low-passes at {features.anti_alias_hz:g} Hz, which needs a rate above {2 * features.anti_alias_hz:g} Hz")
     curve = config.curve
     if curve.server_secret_key:
         import zmq

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gaitcast.daemon.sensor import ImuSample
+from gaitcast.errors import ConfigError
 from gaitcast.models.decimate import Decimator, Frames
 from gaitcast.models.features import FRAME_RATE, imu_frame_features, imu_sample_channels, sensor_forward, sensor_yaw
 from gaitcast.models.hmm import HierarchicalModel
@@ -81,16 +82,28 @@ class Pipeline:
     ----------
     model : HierarchicalModel
     runtime : RuntimeConfig
+    sample_rate : float
+        The sensor's native rate, Hz: what the model's anti-alias filter (if it
+        has one) is designed for.
+
+    Raises
+    ------
+    ConfigError
+        The model's anti-alias filter cannot run at ``sample_rate``.
     """
 
-    def __init__(self, model: HierarchicalModel, runtime: RuntimeConfig | None = None) -> None:
+    def __init__(self, model: HierarchicalModel, runtime: RuntimeConfig | None = None, *, sample_rate: float) -> None:
         self.model = model
         self.features = TrainConfig.of_model(model).features
         self.reconstructor = Reconstructor(model, runtime or RuntimeConfig())
         self._c = self.features.sample_channels
         # Decimated together: the feature channels, then the sensor's forward axis
         # (whose 30 Hz mean gives the yaw that keeps the heading from drifting).
-        self.decimator = Decimator(self._c + 3, FRAME_RATE, max_gap=MAX_GAP_S)
+        try:
+            prefilter = self.features.prefilter(self._c + 3, sample_rate)
+        except ValueError as e:
+            raise ConfigError(f"the model's anti-alias filter: {e}") from None
+        self.decimator = Decimator(self._c + 3, FRAME_RATE, max_gap=MAX_GAP_S, prefilter=prefilter)
         self._t = np.zeros(1)
         self._y = np.full(self._c, np.nan)
         self.seq = 0
@@ -104,6 +117,8 @@ class Pipeline:
         """Compile or load the kernels before the first sample (see Reconstructor.warm_up)."""
         self.reconstructor.warm_up()
         imu_frame_features(np.zeros((1, self._c)), self.features)
+        if self.decimator.prefilter is not None:
+            self.decimator.prefilter.warm_up()
 
     def reset(self) -> None:
         """Forget the belief and re-anchor the root where it is now (the next

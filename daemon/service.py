@@ -191,7 +191,7 @@ class Daemon:
         self.model_spec = cfg.model.path
         log.info("model %s loaded: %d states, %s (%.1f s)", cfg.model.path, self.model.num_states, self.model.sha256[:12], time.monotonic() - t0)
         t0 = time.monotonic()
-        self.pipeline = Pipeline(self.model, cfg.runtime)
+        self.pipeline = Pipeline(self.model, cfg.runtime, sample_rate=cfg.sensor.rate_hz)
         self.pipeline.warm_up()
         log.info("kernels warm (%.1f s)", time.monotonic() - t0)
 
@@ -262,7 +262,7 @@ class Daemon:
             raise ConfigError(f"reload-model: {e}") from None
         old = self.pipeline
         try:
-            pipe = Pipeline(model, self.config.runtime)
+            pipe = Pipeline(model, self.config.runtime, sample_rate=self.config.sensor.rate_hz)
         except ModelError as e:  # e.g. runtime.estimator "learned" and a model without one
             raise ConfigError(f"reload-model: {spec}: {e}") from None
         pipe.warm_up()

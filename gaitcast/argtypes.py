@@ -45,6 +45,14 @@ def segment_frames(text: str) -> int:
     return value
 
 
+def fold_numbers(text: str) -> tuple[int, ...]:
+    """Fold numbers, comma-separated, each at least 1 (``1,2``)."""
+    values = tuple(positive_int(part.strip()) for part in text.split(",") if part.strip())
+    if not values:
+        raise argparse.ArgumentTypeError(f"fold numbers such as 1,2; got {text!r}")
+    return values
+
+
 def port(text: str) -> int:
     """A TCP port, 0 (pick a free one) to 65535."""
     value = _parse(text, int, "a port number")

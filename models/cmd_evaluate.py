@@ -38,7 +38,7 @@ import typing
 import re
 import sys
 
-from gaitcast.argtypes import positive_float, segment_frames
+from gaitcast.argtypes import fold_numbers, positive_float, segment_frames
 from gaitcast.errors import ConfigError
 from gaitcast.models.cross_validation import GROUPINGS, cross_validate
 from gaitcast.models.evaluation import BASELINES, DEFAULT_LABEL, EvalConfig, evaluate
@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frame-time", type=positive_float, help="seconds per BVH frame, overriding the header")
     p.add_argument("--noise", default="low", choices=NoiseModel.LEVELS, help="sensor noise of the evaluated takes (default low, as trained)")
     p.add_argument("--misalign", type=float, default=0.0, metavar="DEG", help="sensor mounting misalignment, degrees")
-    p.add_argument("--sensor", choices=NoiseModel.SENSORS, default="ideal", help="the evaluated takes' virtual sensor: ideal (true orientation) or realistic (an on-board AHRS's orientation, per-take biases, scale errors and strap placement); with --cross-validate, the training takes' too (default ideal)")
+    p.add_argument("--sensor", choices=NoiseModel.SENSORS, default="realistic", help="the evaluated takes' virtual sensor: realistic (an on-board AHRS's orientation, per-take biases, scale errors and strap placement; the default) or ideal (the true orientation); with --cross-validate, the training takes' too")
     p.add_argument("--variant", choices=VARIANTS, default="online", help="forward-pass window variant (default online)")
     p.add_argument("--window", type=int, default=RuntimeConfig.window, help="frames re-run by --variant window")
     p.add_argument("--cleanup", action="store_true", help="switch the foot clean-up on (off by default: it costs accuracy)")
@@ -78,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cross-validate", choices=tuple(GROUPINGS), help="train per fold on some people and score on the others: by CMU subject, by Bandai style, or by corpus")
     p.add_argument("--cross-corpus", action="store_true", help="the same as --cross-validate corpora: train on every corpus but one, score on that one, for each")
     p.add_argument("--folds", type=int, default=5, help="folds of --cross-validate subjects|styles (default 5)")
+    p.add_argument("--only-folds", type=fold_numbers, default=(), metavar="I,J", help="with --cross-validate: run only these folds of the same split (numbered from 1), to run a long protocol in parts")
     p.add_argument("--group-pattern", metavar="REGEX", help="with --cross-validate: a regular expression whose first group, searched in a take's path, names its person")
     p.add_argument("--segment-frames", type=segment_frames, default=TrainConfig.segment_frames, help="with --cross-validate: the models' segment budget (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -187,10 +188,10 @@ def _cross_validate(args: argparse.Namespace, runtime: RuntimeConfig) -> int:
     network = network_config(args.network_steps) if args.estimator != "hmm" else None
     train_config = TrainConfig(segment_frames=args.segment_frames, network=network, sensor=args.sensor)
     report = cross_validate(expand_bvh(args.bvh), args.cross_validate, args.folds, train_config, config,
-                            pattern=args.group_pattern, show_progress=sys.stderr.isatty())
+                            pattern=args.group_pattern, show_progress=sys.stderr.isatty(), only_folds=args.only_folds)
     if args.json:
         return _print_json(report)
-    print(f"{report['protocol']}: {len(report['folds'])} folds, noise {args.noise}, misalign {args.misalign} deg")
+    print(f"{report['protocol']}: folds {','.join(map(str, report['settings']['folds_run']))} of {report['settings']['folds']}, noise {args.noise}, misalign {args.misalign} deg")
     print(f"{'':<28}{'frames':>8}" + "".join(f"{h:>11}" for h in HEADERS))
     for title, table in (("overall", {"": report["overall"]}), ("by person", report["by_person"]), ("by behaviour", report["by_behaviour"])):
         print(title)

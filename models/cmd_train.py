@@ -20,13 +20,15 @@ import json
 import os
 import shlex
 import sys
+from dataclasses import replace
 
 from gaitcast.argtypes import segment_frames
 from gaitcast.errors import ConfigError
+from gaitcast.models.contacts import ContactThresholds
 from gaitcast.models.corpora import CORPORA
 from gaitcast.models.network_training import NetworkConfig, network_config
 from gaitcast.models.samples import expand_bvh
-from gaitcast.models.training import TrainConfig, train
+from gaitcast.models.training import ANTI_ALIAS_HZ, TrainConfig, train
 from gaitcast.models.virtual_imu import NoiseModel
 
 
@@ -36,9 +38,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="model file to write")
     p.add_argument("--holdout", type=float, default=0.1, help="fraction of takes held out for validation (default 0.1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and the sensor noise")
-    p.add_argument("--sensor", choices=NoiseModel.SENSORS, default="ideal", help="the training takes' virtual sensor: ideal (true orientation) or realistic (an on-board AHRS's orientation, per-take biases, scale errors and strap placement; default ideal)")
+    p.add_argument("--sensor", choices=NoiseModel.SENSORS, default=TrainConfig.sensor, help="the training takes' virtual sensor: realistic (an on-board AHRS's orientation, per-take biases, scale errors and strap placement; the default) or ideal (the true orientation)")
     p.add_argument("--misalign", type=float, default=TrainConfig.misalign_deg, metavar="DEG", help="turn each take's virtual sensor this far about a random axis (mounting variety; default %(default)s)")
-    p.add_argument("--segment-frames", type=segment_frames, default=TrainConfig.segment_frames, help="segment budget: about this many 30 Hz frames of phase segments, shared by the corpora (default %(default)s: about 58k states, a file of about 13 MB)")
+    p.add_argument("--segment-frames", type=segment_frames, default=TrainConfig.segment_frames, help="segment budget: about this many 30 Hz frames of phase segments, shared by the corpora (default %(default)s: on the CMU corpus about 64k states, a file of about 15 MB)")
+    p.add_argument("--anti-alias", type=float, default=ANTI_ALIAS_HZ, metavar="HZ", help="cutoff of the low-pass before the 30 Hz bins, in training and in the daemon (default %(default)s; 0: none, as models before 2026-12-20)")
+    p.add_argument("--floor-window", type=float, default=ContactThresholds.floor_window, metavar="S", help="seconds around each frame in which a foot point's floor level is taken for the contacts (default %(default)s; 0: the whole take, as models before 2026-12-20)")
     p.add_argument("--corpus-weight", action="append", default=[], metavar="NAME=W", help="a corpus' share of the budget (repeatable; corpora not named weigh 1): bandai-namco-2, cmu, other")
     p.add_argument("--learned", action="store_true", help="train the learned estimator too, into the same file (needs gaitcast[train]: JAX and optax)")
     p.add_argument("--network-steps", type=int, default=NetworkConfig.steps, metavar="N", help="with --learned: optimiser steps (default %(default)s)")
@@ -59,11 +63,18 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"--corpus-weight {item!r}: NAME=WEIGHT, the weight a number") from None
         if name not in CORPORA or weights[-1][1] < 0:
             raise ConfigError(f"--corpus-weight {item!r}: NAME=WEIGHT with NAME one of {', '.join(CORPORA)} and the weight at least 0 (0 leaves the corpus out)")
+    if not 0.0 <= args.anti_alias < TrainConfig.native_rate / 2:
+        raise ConfigError(f"--anti-alias {args.anti_alias}: 0 (none) or a cutoff below {TrainConfig.native_rate / 2:g} Hz (half the virtual sensor's rate)")
+    if args.floor_window < 0:
+        raise ConfigError(f"--floor-window {args.floor_window}: seconds, 0 or more")
     network = network_config(args.network_steps) if args.learned else None
     paths = expand_bvh(args.bvh)
+    features = replace(TrainConfig.features, anti_alias_hz=args.anti_alias)
+    segmentation = replace(TrainConfig.segmentation, contacts=replace(TrainConfig.segmentation.contacts, floor_window=args.floor_window))
     command = "gaitcast train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[2:]))
     # No re-wrapping here: a bad take is train's DataError (65), as in every command that reads BVH.
-    model, summary = train(paths, TrainConfig(holdout=args.holdout, seed=args.seed, misalign_deg=args.misalign, sensor=args.sensor, segment_frames=args.segment_frames, corpus_weights=tuple(weights), network=network), command=command, show_progress=not args.json)
+    model, summary = train(paths, TrainConfig(holdout=args.holdout, seed=args.seed, misalign_deg=args.misalign, sensor=args.sensor, features=features, segmentation=segmentation,
+                                           segment_frames=args.segment_frames, corpus_weights=tuple(weights), network=network), command=command, show_progress=not args.json)
     digest = model.save(args.output)
     summary.update(model=args.output, sha256=digest, size_mb=round(os.path.getsize(args.output) / 2**20, 2), licence=model.meta["licence"])
     if args.json:

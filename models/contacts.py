@@ -2,9 +2,14 @@
 
 A point is in contact when it is near the floor and nearly still. Thresholds are
 fractions of the skeleton's leg length, so they carry over between capture sets:
-near means within ``height`` leg lengths of that point's own lowest level in the
-take (its 2nd percentile height: an ankle joint never gets closer to the floor than
-the ankle's height), still means slower than ``speed`` leg lengths per second.
+near means within ``height`` leg lengths of that point's own lowest level nearby
+(its 2nd percentile height within ``floor_window`` seconds around the frame: an
+ankle joint never gets closer to the floor than the ankle's height), still means
+slower than ``speed`` leg lengths per second. The level is local because capture
+floors are not flat to a centimetre: in the CMU corpus a walking heel's lowest
+point per step drifts by 2 to 4 cm across one take, three times the heel's
+threshold, and a take-wide level lost most of its steps (labelled "hop" or no
+phase at all).
 Segmentation into gait phases builds on these.
 """
 
@@ -13,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import percentile_filter
 
 from gaitcast.models.joint_map import JointMap, detect_joint_map
 from gaitcast.models.skeleton import Motion
@@ -37,6 +43,10 @@ class ContactThresholds:
     # The toe joint is the ball of the foot: it speeds up while the foot rolls over it
     # at push-off, well before the toes leave the floor.
     toe_speed: float = 1.5
+    # Seconds around each frame in which a point's lowest level is taken: a stride
+    # lasts about a second, so two hold a stance of each foot; 0 for the whole take
+    # (models made before it).
+    floor_window: float = 2.0
 
 
 @dataclass
@@ -61,6 +71,16 @@ class FootContacts:
     times: np.ndarray
 
 
+def floor_level(height: np.ndarray, frame_time: float, window: float) -> np.ndarray:
+    """A point's lowest level around each frame, (F,): the 2nd percentile of its
+    ``height`` (F,) within ``window`` seconds centred on the frame (the whole take
+    when ``window`` is 0 or longer than it)."""
+    size = int(round(window / frame_time)) | 1 if window > 0 else len(height)  # odd: centred on the frame
+    if size >= len(height):
+        return np.full(len(height), np.percentile(height, 2.0))
+    return percentile_filter(height, 2.0, size=size, mode="nearest")
+
+
 def foot_contacts(
     motion: Motion, joint_map: JointMap | None = None, thresholds: ContactThresholds = ContactThresholds()
 ) -> FootContacts:
@@ -71,7 +91,7 @@ def foot_contacts(
     contacts, heights, speeds = {}, {}, {}
     for name in POINTS:
         p = jm.positions(rot_g, pos_g, _PARTS[name])
-        h = p[:, 1] - np.percentile(p[:, 1], 2.0)
+        h = p[:, 1] - floor_level(p[:, 1], motion.frame_time, thresholds.floor_window)
         v = np.gradient(p, motion.frame_time, axis=0) if motion.num_frames > 1 else np.zeros_like(p)
         speed = np.linalg.norm(v, axis=1)
         heights[name], speeds[name] = h, speed

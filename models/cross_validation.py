@@ -63,6 +63,12 @@ def _label(path: str, pattern: str) -> str:
     return behaviour_of(path) or label_of(path, pattern)
 
 
+def _check_folds(only_folds: tuple[int, ...], n: int) -> None:
+    wrong = [i for i in only_folds if not 1 <= i <= n]
+    if wrong:
+        raise ConfigError(f"--only-folds {','.join(map(str, wrong))}: the split has folds 1 to {n}")
+
+
 def cross_validate(
     paths: list[str],
     by: str = "subjects",
@@ -71,6 +77,7 @@ def cross_validate(
     eval_config: EvalConfig = EvalConfig(),
     pattern: str | None = None,
     show_progress: bool = False,
+    only_folds: tuple[int, ...] = (),
 ) -> dict:
     """Train on some people, score on the others, for every fold; the JSON-shaped report.
 
@@ -83,6 +90,10 @@ def cross_validate(
         Ignored for ``corpora`` (one fold per corpus).
     pattern : str, optional
         Overrides the grouping's pattern (its first group names the person).
+    only_folds : tuple of int, optional
+        Run only these folds (numbered from 1) of the same split: a protocol too
+        long for one sitting, run in parts (on several machines or days) whose
+        per-fold results add up to the whole.
 
     Returns
     -------
@@ -94,6 +105,8 @@ def cross_validate(
     """
     if by not in GROUPINGS:
         raise ConfigError(f"--cross-validate {by!r}: one of {', '.join(GROUPINGS)}")
+    if by != "corpora":  # before hours of preparation, not after
+        _check_folds(only_folds, folds)
     ordered = order_paths(paths)
     missing = [p for p in ordered if by != "corpora" and group_of(p, by, pattern) is None]  # a corpus always is one
     if missing:
@@ -106,13 +119,16 @@ def cross_validate(
     fold_groups = [[g] for g in sorted(members)] if by == "corpora" else make_folds(members, folds)
     if len(fold_groups) < 2:
         raise DataError(f"only one {by[:-1]} ({', '.join(members)}): nothing to hold out")
+    _check_folds(only_folds, len(fold_groups))
+    run = sorted(set(only_folds)) or list(range(1, len(fold_groups) + 1))
     roots = sorted({os.path.dirname(os.path.abspath(p)) for p in ordered})
     config = replace(eval_config, train_dirs=eval_config.train_dirs or roots)
     label_pattern = eval_config.label
     cache: dict = {}
     parts: dict[str, dict[str, dict]] = {m: {} for m in ("model",) + BASELINES}
     fold_reports = []
-    for i, held in enumerate(progress(fold_groups, desc="folds", unit="fold", enabled=show_progress)):
+    for i in progress([i - 1 for i in run], desc="folds", unit="fold", enabled=show_progress):
+        held = fold_groups[i]
         held_set = set(held)
         scored = [p for p in ordered if group[p] in held_set]
         training = [t for t in prepared if group[t.path] not in held_set]
@@ -142,8 +158,9 @@ def cross_validate(
                 out[method] = merge(chosen) if chosen else {"frames": 0}
         return out
 
-    people = sorted(members, key=lambda g: (len(g), g))
-    label = {p: _label(p, label_pattern) for p in ordered}
+    held_out = {g for i in run for g in fold_groups[i - 1]}
+    people = sorted(held_out, key=lambda g: (len(g), g))
+    label = {p: _label(p, label_pattern) for p in ordered if group[p] in held_out}
     behaviours = sorted(set(label.values()))
     overall = merged(lambda p: True)
     report = {
@@ -151,8 +168,8 @@ def cross_validate(
         "folds": fold_reports,
         "overall": overall,
         "by_person": {g: merged(lambda p, g=g: group[p] == g) for g in people},
-        "by_behaviour": {b: merged(lambda p, b=b: label[p] == b) for b in behaviours},
-        "settings": {"by": by, "pattern": pattern or GROUPINGS[by], "folds": len(fold_groups), "noise": config.noise, "misalign_deg": config.misalign,
+        "by_behaviour": {b: merged(lambda p, b=b: label.get(p) == b) for b in behaviours},
+        "settings": {"by": by, "pattern": pattern or GROUPINGS[by], "folds": len(fold_groups), "folds_run": run, "noise": config.noise, "misalign_deg": config.misalign,
                      "segment_frames": train_config.segment_frames, "corpus_weights": dict(train_config.corpus_weights)},
     }
     if "knn_blend" in overall and overall["knn_blend"].get("mpjpe_cm"):

@@ -6,9 +6,19 @@ frame. Frame ``k`` is labelled ``origin + k / rate`` and averages the samples in
 ``[origin + (k - 1/2) / rate, origin + (k + 1/2) / rate)``: centred on the label, so a
 30 Hz mocap frame and the IMU frame with the same label describe the same instant.
 
+A bin's mean is a poor anti-alias filter on its own (a boxcar passes much of what
+lies above 15 Hz), so a model may also ask for a causal Butterworth low-pass at the
+native rate before the bins (:class:`LowPass`; ``ImuFeatureConfig.anti_alias_hz``).
+It is there for two reasons: a real shin sensor at 200 Hz carries heel-strike
+content up to tens of Hz that a 30 Hz frame would alias, and motion capture carries
+marker noise that double differentiation turns into "acceleration" (a third of
+the virtual accelerometer's variance lies above 8 Hz in both corpora here:
+``benchmarks/imu_spectra.py``). Filtering both paths the same way gives the model
+one band to learn from, whatever the source.
+
 Training (a whole take at once) and the daemon (a few samples at a time) both use
 :class:`Decimator`; feeding it in one piece or sample by sample gives the same
-frames.
+frames, filter included.
 """
 
 from __future__ import annotations
@@ -16,6 +26,78 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
+from scipy.signal import butter, sosfilt_zi
+
+
+@njit(cache=True)
+def sos_filter(sos: np.ndarray, state: np.ndarray, x: np.ndarray) -> None:
+    """Second-order sections in place over ``x`` (transposed direct form II, as
+    ``scipy.signal.sosfilt``).
+
+    Parameters
+    ----------
+    sos : ndarray, shape (S, 6)
+        ``b0 b1 b2 a0 a1 a2`` per section, ``a0 == 1``.
+    state : ndarray, shape (S, 2, C)
+        The sections' delay lines per channel, updated.
+    x : ndarray, shape (n, C)
+        Samples in time order, overwritten with the filtered ones.
+    """
+    for i in range(x.shape[0]):
+        for c in range(x.shape[1]):
+            v = x[i, c]
+            for s in range(sos.shape[0]):
+                y = sos[s, 0] * v + state[s, 0, c]
+                state[s, 0, c] = sos[s, 1] * v - sos[s, 4] * y + state[s, 1, c]
+                state[s, 1, c] = sos[s, 2] * v - sos[s, 5] * y
+                v = y
+            x[i, c] = v
+
+
+class LowPass:
+    """Causal Butterworth low-pass of ``channels`` values per sample.
+
+    It starts (and restarts after :meth:`reset`) in the steady state of its first
+    sample, so a constant such as gravity passes without a transient.
+
+    Parameters
+    ----------
+    channels : int
+    rate : float
+        Sample rate the filter is designed for, Hz.
+    cutoff : float
+        -3 dB frequency, Hz; below ``rate / 2``.
+    order : int
+        Filter order (the group delay at low frequencies is about
+        ``1.41 / (2 pi cutoff)`` seconds for order 2: 28 ms at 8 Hz).
+    """
+
+    def __init__(self, channels: int, rate: float, cutoff: float, order: int = 2) -> None:
+        if not 0 < cutoff < rate / 2:
+            raise ValueError(f"an anti-alias cutoff of {cutoff:g} Hz needs a sample rate above {2 * cutoff:g} Hz, got {rate:g}")
+        self.sos = np.ascontiguousarray(butter(order, cutoff, fs=rate, output="sos"), dtype=np.float64)
+        self._steady = sosfilt_zi(self.sos)[:, :, None]  # (S, 2, 1): the state a unit step settles to
+        self.state = np.zeros((len(self.sos), 2, channels))
+        self._primed = False
+
+    def reset(self) -> None:
+        """Forget the past: the next sample starts the filter afresh."""
+        self._primed = False
+
+    def warm_up(self) -> None:
+        """Compile (or load) the kernel now, not on the first sample; the state is untouched."""
+        sos_filter(self.sos, self.state.copy(), np.zeros((1, self.state.shape[2])))
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """Filter ``x`` (n, channels), float64 and C-contiguous, in place; return it."""
+        if len(x) == 0:
+            return x
+        if not self._primed:
+            np.multiply(self._steady, x[0], out=self.state)
+            self._primed = True
+        sos_filter(self.sos, self.state, x)
+        return x
 
 
 @dataclass
@@ -67,6 +149,9 @@ class Decimator:
         larger than a frame, is a discontinuity, not a gap: the open bin is closed
         and the bins restart at the new time with the next frame number, instead of
         emitting thousands of empty frames (or dropping every later sample as late).
+    prefilter : LowPass, optional
+        Applied to the samples kept, in order, before they are binned; restarted at
+        each discontinuity.
 
     Attributes
     ----------
@@ -77,10 +162,14 @@ class Decimator:
         Jumps larger than ``max_gap``.
     """
 
-    def __init__(self, channels: int, rate: float = 30.0, origin: float | None = None, max_gap: float = 10.0) -> None:
+    def __init__(
+        self, channels: int, rate: float = 30.0, origin: float | None = None, max_gap: float = 10.0, prefilter: LowPass | None = None
+    ) -> None:
         if not rate > 0:
             raise ValueError("rate must be positive")
         self.channels = channels
+        self.prefilter = prefilter
+        self._one = np.zeros((1, channels))  # the filtered copy of a single sample
         self.rate = float(rate)
         self.origin = origin
         self.max_gap = max_gap
@@ -151,6 +240,9 @@ class Decimator:
             self.late += 1
             return self._empty
         self._last_t = t
+        if self.prefilter is not None:
+            self._one[0] = x
+            x = self.prefilter.apply(self._one)[0]
         if self._k is None or k == self._k:
             if self._k is None:
                 self._k = k
@@ -164,6 +256,8 @@ class Decimator:
     def _restart(self, t: float) -> Frames:
         """A discontinuity at ``t``: close the open bin, put the next frame number at ``t``."""
         self.discontinuities += 1
+        if self.prefilter is not None:
+            self.prefilter.reset()
         closed = self.flush()
         next_index = int(closed.index[-1]) + 1 if len(closed) else self._next_index
         self.origin = t - next_index / self.rate
@@ -177,9 +271,11 @@ class Decimator:
         floor = np.maximum.accumulate(np.concatenate(([self._k if self._k is not None else k[0]], k)))[:-1]
         keep = k >= floor
         self.late += int(np.count_nonzero(~keep))
-        k, x, t = k[keep], x[keep], t[keep]
+        k, x, t = k[keep], x[keep], t[keep]  # copies: the caller's samples stay as they were
         if len(k) == 0:
             return Frames.concatenate([], self.channels)
+        if self.prefilter is not None:
+            self.prefilter.apply(x)
         self._last_t = float(t[-1])
         if self._k is None:
             self._k = int(k[0])
@@ -215,8 +311,10 @@ class Decimator:
         return frame
 
 
-def decimate(t: np.ndarray, x: np.ndarray, rate: float = 30.0, origin: float | None = None, max_gap: float = 10.0) -> Frames:
+def decimate(
+    t: np.ndarray, x: np.ndarray, rate: float = 30.0, origin: float | None = None, max_gap: float = 10.0, prefilter: LowPass | None = None
+) -> Frames:
     """Decimate a whole recording at once (a :class:`Decimator` fed and flushed)."""
     x = np.asarray(x, dtype=np.float64)
-    d = Decimator(x.shape[1], rate, origin, max_gap)
+    d = Decimator(x.shape[1], rate, origin, max_gap, prefilter)
     return Frames.concatenate([d.push(t, x), d.flush()], x.shape[1])

@@ -146,7 +146,7 @@ def _model_layout(model: HierarchicalModel, x: np.ndarray) -> np.ndarray:
     return x
 
 
-def prepare(model: HierarchicalModel, path: str, *, label: str, frame_time: float | None, noise: str, misalign: float, seed: int, sensor: str = "ideal") -> TakeData:
+def prepare(model: HierarchicalModel, path: str, *, label: str, frame_time: float | None, noise: str, misalign: float, seed: int, sensor: str = "realistic") -> TakeData:
     """Synthesise the IMU of one take as the emulator would and keep its truth
     (the take retargeted onto the canonical body, in its own proportions)."""
     motion = load_take(path, frame_time=frame_time).motion
@@ -372,7 +372,7 @@ class EvalConfig:
     frame_time: float | None = None
     noise: str = "low"
     misalign: float = 0.0
-    sensor: str = "ideal"
+    sensor: str = "realistic"
     runtime: RuntimeConfig = RuntimeConfig()
     variants: dict = field(default_factory=dict)
     baselines: bool = True

@@ -29,7 +29,7 @@ import numpy as np
 
 from gaitcast.models import quat
 from gaitcast.errors import DataError
-from gaitcast.models.decimate import Frames, decimate
+from gaitcast.models.decimate import Frames, LowPass, decimate
 from gaitcast.models.joint_map import JointMap, detect_joint_map
 from gaitcast.models.skeleton import Motion
 from gaitcast.models.virtual_imu import UP, ImuStream
@@ -46,9 +46,25 @@ class ImuFeatureConfig:
     ----------
     gravity_direction : bool
         Append the unit gravity-opposing ("up") direction in the sensor frame.
+    anti_alias_hz : float
+        Cutoff of the causal Butterworth low-pass every sample channel passes
+        through at the native rate before the 30 Hz bins
+        (:class:`gaitcast.models.decimate.LowPass`), Hz; 0 for none (models made
+        before it).
+    anti_alias_order : int
+        That filter's order.
     """
 
     gravity_direction: bool = False
+    anti_alias_hz: float = 0.0
+    anti_alias_order: int = 2
+
+    def prefilter(self, channels: int, rate: float) -> LowPass | None:
+        """The anti-alias filter for ``channels`` values sampled at ``rate`` Hz
+        (None when the model has none)."""
+        if not self.anti_alias_hz:
+            return None
+        return LowPass(channels, rate, self.anti_alias_hz, self.anti_alias_order)
 
     @property
     def sample_channels(self) -> int:
@@ -119,7 +135,7 @@ def imu_features(
         The stream is shorter than ``n_frames`` frames.
     """
     channels = imu_sample_channels(stream.accel, stream.gyro, stream.quat, config)
-    frames = decimate(stream.t, channels, FRAME_RATE, origin)
+    frames = decimate(stream.t, channels, FRAME_RATE, origin, prefilter=config.prefilter(channels.shape[1], stream.rate))
     if n_frames is not None:
         if len(frames) < n_frames:
             raise DataError(f"{stream.meta.get('source', 'IMU stream')}: {len(frames)} IMU frames, {n_frames} needed")
@@ -146,9 +162,10 @@ def sensor_yaw(forward: np.ndarray) -> np.ndarray:
     return np.arctan2(forward[:, 0], forward[:, 2])
 
 
-def stream_yaw(stream: ImuStream, n_frames: int, origin: float = 0.0) -> np.ndarray:
-    """:func:`sensor_yaw` of a whole stream at 30 Hz, (n_frames,), unwrapped."""
-    frames = decimate(stream.t, sensor_forward(stream.quat), FRAME_RATE, origin)
+def stream_yaw(stream: ImuStream, n_frames: int, origin: float = 0.0, config: ImuFeatureConfig = ImuFeatureConfig()) -> np.ndarray:
+    """:func:`sensor_yaw` of a whole stream at 30 Hz, (n_frames,), unwrapped
+    (through ``config``'s anti-alias filter, as the daemon's)."""
+    frames = decimate(stream.t, sensor_forward(stream.quat), FRAME_RATE, origin, prefilter=config.prefilter(3, stream.rate))
     return np.unwrap(sensor_yaw(frames.values[:n_frames]))
 
 

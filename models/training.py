@@ -62,6 +62,11 @@ TRANSITION_GRID = {
     "steady": Transitions(0.25, 0.65, 0.1, 0.94, 0.03, 0.03),
 }
 SIGMA_GRID = (0.25, 0.5, 1.0, 2.0)
+ANTI_ALIAS_HZ = 8.0
+"""The anti-alias cutoff of new models, Hz: below the Nyquist frequency of the
+slowest corpus (12 Hz at CMU's 24 fps), so that every source and a real 200 Hz
+sensor give the model the same band; order 2 keeps its delay under a frame
+(28 ms). Fixed from the corpora's rates, not fitted to any result."""
 
 
 @dataclass(frozen=True)
@@ -70,15 +75,15 @@ class TrainConfig:
 
     native_rate: float = 200.0
     noise: str = "low"
-    sensor: str = "ideal"  # the virtual sensor: "ideal", or "realistic" (NoiseModel.level)
+    sensor: str = "realistic"  # the virtual sensor: "realistic", or "ideal" (NoiseModel.level)
     misalign_deg: float = 6.0  # each take's sensor turned this far about its own random axis (mounting variety)
-    features: ImuFeatureConfig = ImuFeatureConfig(gravity_direction=True)
+    features: ImuFeatureConfig = ImuFeatureConfig(gravity_direction=True, anti_alias_hz=ANTI_ALIAS_HZ)
     placement: SensorPlacement = SensorPlacement()
     segmentation: SegmentationConfig = SegmentationConfig()
     holdout: float = 0.1
     seed: int = 0
     validation_frames: int = 1500
-    segment_frames: int = 90_000  # the budget of 30 Hz phase-segment frames; registration makes about 0.65 states of each (~200 bytes a state: a file of about 13 MB)
+    segment_frames: int = 75_000  # the budget of 30 Hz phase-segment frames; registration makes about 0.65 states of each (~300 bytes a state: the default model is about 15 MB of the 16 allowed)
     corpus_weights: tuple = ()  # ((corpus, weight), ...): each corpus' share of the budget; unnamed ones weigh 1
     network: NetworkConfig | None = None  # train the learned estimator too (the ``train`` extra)
 
@@ -88,13 +93,18 @@ class TrainConfig:
         evaluating it must repeat); defaults for what an older model does not say."""
         meta, sensor = model.meta, model.meta["sensor"]
         stored = dict(meta.get("segmentation") or {})
-        contacts = ContactThresholds(**stored.pop("contacts", {}))
+        # A model that does not name its floor window took the whole take's level.
+        contacts = ContactThresholds(**{"floor_window": 0.0, **stored.pop("contacts", {})})
         return cls(
             native_rate=float(sensor["native_rate_hz"]),
             noise=sensor.get("training_noise", "low"),
             sensor=sensor.get("training_sensor", "ideal"),
             misalign_deg=float(sensor.get("training_noise_parameters", {}).get("misalign_deg", 0.0)),
-            features=ImuFeatureConfig(gravity_direction=bool(meta["imu_features"].get("gravity_direction", False))),
+            features=ImuFeatureConfig(
+                gravity_direction=bool(meta["imu_features"].get("gravity_direction", False)),
+                anti_alias_hz=float(meta["imu_features"].get("anti_alias_hz", 0.0)),
+                anti_alias_order=int(meta["imu_features"].get("anti_alias_order", 2)),
+            ),
             placement=SensorPlacement(**{k: tuple(v) if isinstance(v, list) else v for k, v in sensor["placement"].items()}),
             segmentation=SegmentationConfig(contacts=contacts, **stored),
         )
@@ -148,7 +158,7 @@ def take_signals(motion: Motion, joint_map: JointMap, config: TrainConfig, noise
     stream = synthesize_imu(motion, joint_map=joint_map, placement=config.placement, noise=noise, rate=config.native_rate)
     _, y = imu_features(stream, config.features, n_frames=n)
     seg = segment_motion(motion, joint_map, config.segmentation)
-    yaw = stream_yaw(stream, n)
+    yaw = stream_yaw(stream, n, config=config.features)
     return TakeSignals(pf, y, yaw, seg, pose_columns(pf, seg.feet_down(n), yaw))
 
 

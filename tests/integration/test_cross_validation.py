@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from gaitcast.errors import ConfigError
 from gaitcast.models.cross_validation import cross_validate
 from gaitcast.models.evaluation import EvalConfig
 from gaitcast.models.network_training import NetworkConfig
@@ -23,6 +24,21 @@ def report(data_dir):
     network = NetworkConfig(hidden=32, head=48, steps=40, batch=8)  # a few steps: the path, not the accuracy
     variants = {"hmm-reactive": RuntimeConfig(estimator="hmm", reactive=True, candidates="phase")}
     return cross_validate(paths, "subjects", 2, TrainConfig(segment_frames=20_000, network=network), EvalConfig(variants=variants))
+
+
+def test_one_fold_run_alone_is_that_fold_of_the_whole(report, data_dir):
+    """--only-folds: the same split, the same fold's people and, for the HMM (trained
+    the same way, without a network here), the same scores as in the whole run."""
+    root = data_dir / "cmu-locomotion" / "locomotion"
+    paths = [str(p) for s in SUBJECTS for p in sorted((root / s).glob("*.bvh"))]
+    part = cross_validate(paths, "subjects", 2, TrainConfig(segment_frames=20_000), EvalConfig(baselines=False), only_folds=(2,))
+    (fold,) = part["folds"]
+    whole = report["folds"][1]
+    assert fold["fold"] == 2 and fold["held_out"] == whole["held_out"] and part["settings"]["folds_run"] == [2]
+    assert set(part["by_person"]) == set(whole["held_out"])
+    assert fold["model"]["mpjpe_cm"] == pytest.approx(whole["variants"]["hmm"]["mpjpe_cm"], abs=1e-9)
+    with pytest.raises(ConfigError, match="folds 1 to 2"):
+        cross_validate(paths, "subjects", 2, only_folds=(3,))
 
 
 def test_each_fold_scores_only_people_its_model_never_saw(report):

@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
-from gaitcast.models.decimate import Decimator, decimate
+from scipy.signal import sosfilt
+
+from gaitcast.models.decimate import Decimator, LowPass, decimate
 
 
 def test_known_signal_bin_means():
@@ -80,3 +82,63 @@ def test_chunked_with_gap_and_late_equals_sample_by_sample():
     for name in ("index", "values", "counts"):
         np.testing.assert_allclose(np.concatenate([getattr(p, name) for p in parts]), getattr(whole, name), atol=1e-12)
     assert d.late == 1 and (whole.counts == 0).sum() == 14
+
+
+@pytest.mark.parametrize("order", [2, 4])
+def test_low_pass_is_scipys_sosfilt_from_the_first_samples_steady_state(order):
+    """The numba sections against scipy's own, started where scipy's sosfilt_zi
+    says a step of the first sample settles; in chunks as in one piece."""
+    rng = np.random.default_rng(order)
+    x = rng.normal(size=(500, 5)) + np.array([0.0, 9.81, -3.0, 0.1, 0.0])
+    f = LowPass(5, 200.0, 8.0, order)
+    zi = f._steady * x[0]
+    expected, _ = sosfilt(f.sos, x, axis=0, zi=zi)
+    whole = f.apply(x.copy())
+    np.testing.assert_allclose(whole, expected, atol=1e-12)
+    g, parts, cuts = LowPass(5, 200.0, 8.0, order), [], [0, 1, 7, 8, 250, 499, 500]
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        parts.append(g.apply(x[a:b].copy()))
+    np.testing.assert_allclose(np.concatenate(parts), expected, atol=1e-12)
+
+
+def test_low_pass_passes_a_constant_and_stops_what_a_bin_mean_would_alias():
+    t = np.arange(2000) / 200.0
+    gravity = np.full((len(t), 1), 9.81)
+    np.testing.assert_allclose(LowPass(1, 200.0, 8.0).apply(gravity.copy()), 9.81, atol=1e-12)  # no start-up transient
+    tone = np.sin(2 * np.pi * 40.0 * t)[:, None]  # above the 15 Hz Nyquist of 30 Hz frames
+    plain = decimate(t, tone).values[30:-1, 0]
+    filtered = decimate(t, tone, prefilter=LowPass(1, 200.0, 8.0)).values[30:-1, 0]
+    assert np.abs(plain).max() > 0.15  # a bin mean lets 40 Hz through as a 10 Hz alias
+    assert np.abs(filtered).max() < 0.1 * np.abs(plain).max()
+    slow = np.sin(2 * np.pi * 1.0 * t)[:, None]  # a stride's fundamental passes
+    assert np.abs(decimate(t, slow, prefilter=LowPass(1, 200.0, 8.0)).values[30:-1, 0]).max() > 0.95
+
+
+def test_low_pass_needs_a_rate_above_twice_its_cutoff():
+    with pytest.raises(ValueError, match="above 16 Hz"):
+        LowPass(3, 15.0, 8.0)
+
+
+def test_filtered_decimation_chunked_equals_sample_by_sample_and_restarts_at_jumps():
+    """With the prefilter, as without it: chunks, gaps, a late sample and a clock
+    jump give the frames of one sample at a time; after the jump the filter starts
+    afresh (as a new take would)."""
+    rng = np.random.default_rng(5)
+    # After the jump, 190 Hz: no sample falls exactly on a bin edge, where the two
+    # ways of placing the bins could round differently.
+    t = np.concatenate((np.arange(0, 1, 0.005), np.arange(1.5, 2.5, 0.005), 100 + np.arange(190) / 190))
+    t = np.insert(t, 150, t[149] - 0.03)
+    x = rng.normal(size=(len(t), 3)) + 5.0
+    whole = decimate(t, x, prefilter=LowPass(3, 200.0, 8.0))
+    d = Decimator(3, prefilter=LowPass(3, 200.0, 8.0))
+    one = [d.push(t[i : i + 1], x[i : i + 1]) for i in range(len(t))] + [d.flush()]
+    d = Decimator(3, prefilter=LowPass(3, 200.0, 8.0))
+    cuts = np.sort(rng.choice(len(t), 60, replace=False))
+    chunked = [d.push(t[a:b], x[a:b]) for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)])] + [d.flush()]
+    for parts in (one, chunked):
+        for name in ("index", "values", "counts"):
+            np.testing.assert_allclose(np.concatenate([getattr(p, name) for p in parts]), getattr(whole, name), atol=1e-12)
+    assert d.discontinuities == 1 and d.late == 1
+    jump = np.flatnonzero(t >= 100)[0]
+    fresh = decimate(t[jump:], x[jump:], prefilter=LowPass(3, 200.0, 8.0))
+    np.testing.assert_allclose(whole.values[-len(fresh):], fresh.values, atol=1e-12)

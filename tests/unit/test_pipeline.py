@@ -43,18 +43,18 @@ def flushed(pipe, now_ns):
 
 def test_frames_are_contiguous_and_their_features_are_trainings(small_model, stream):
     model, _ = small_model
-    pipe = Pipeline(model)
+    pipe = Pipeline(model, sample_rate=200.0)
     frames = run(pipe, samples(stream)) + flushed(pipe, 0)
     _, expected = imu_features(stream, TrainConfig.of_model(model).features, origin=float(stream.t[0]))
     assert [f.seq for f in frames] == list(range(len(frames))) and len(frames) == len(expected)
-    got = np.array([f.features for f in run(Pipeline(model), samples(stream))] + [frames[-1].features])
+    got = np.array([f.features for f in run(Pipeline(model, sample_rate=200.0), samples(stream))] + [frames[-1].features])
     assert np.allclose(got, expected, atol=1e-9)
     assert frames[0].flags & FLAG_RESET and not any(f.flags & FLAG_RESET for f in frames[1:])
     assert all(f.samples > 0 and f.epoch == 0 for f in frames)
 
 
 def test_a_short_gap_is_filled_with_flagged_empty_frames(small_model, stream):
-    pipe = Pipeline(small_model[0])
+    pipe = Pipeline(small_model[0], sample_rate=200.0)
     frames = run(pipe, samples(stream, keep=lambda t: not 3.0 <= t < 3.2))
     empty = [f for f in frames if f.flags & FLAG_NO_SAMPLES]
     assert len(empty) in (5, 6, 7) and all(f.samples == 0 and np.isnan(f.features).all() for f in empty)
@@ -63,7 +63,7 @@ def test_a_short_gap_is_filled_with_flagged_empty_frames(small_model, stream):
 
 
 def test_a_long_silence_resets_on_the_first_frame_after_it(small_model, stream):
-    pipe = Pipeline(small_model[0])
+    pipe = Pipeline(small_model[0], sample_rate=200.0)
     frames = run(pipe, samples(stream, keep=lambda t: not 3.0 <= t < 4.0))
     resets = [i for i, f in enumerate(frames) if f.flags & FLAG_RESET]
     assert resets[0] == 0 and len(resets) == 2
@@ -84,11 +84,11 @@ def test_batches_of_samples_give_the_frames_of_one_by_one(small_model, stream):
     time of the sample that completed it, as pushing them one by one (replay)."""
     model, _ = small_model
     source = list(samples(stream, keep=lambda t: not (3.0 < t < 3.2 or 6.0 < t < 7.5)))
-    one = Pipeline(model)
+    one = Pipeline(model, sample_rate=200.0)
     expected, got = [], []
     for s in source:
         one.push(s, lambda f: expected.append(_frame_key(f)))
-    batched, i = Pipeline(model), 0
+    batched, i = Pipeline(model, sample_rate=200.0), 0
     rng = np.random.default_rng(1)
     while i < len(source):
         n = int(rng.integers(1, 15))
@@ -103,7 +103,7 @@ def test_batches_of_samples_give_the_frames_of_one_by_one(small_model, stream):
 
 def test_next_frame_at_is_where_the_open_bin_ends(small_model, stream):
     model, _ = small_model
-    pipe = Pipeline(model)
+    pipe = Pipeline(model, sample_rate=200.0)
     assert pipe.next_frame_at is None
     src = list(samples(stream))
     assert run(pipe, src[:1]) == []
@@ -147,3 +147,15 @@ def test_read_wakes_on_the_sample_that_completes_a_frame():
     finally:
         stop.set()
         feeder.join(2)
+
+
+def test_the_models_anti_alias_filter_runs_in_the_daemon_at_the_sensors_rate(small_model):
+    """Models trained today low-pass before the bins (the features test above holds
+    with it on); a sensor rate the filter cannot run at is a configuration error."""
+    from gaitcast.errors import ConfigError
+
+    model, _ = small_model
+    features = TrainConfig.of_model(model).features
+    assert features.anti_alias_hz == 8.0 and Pipeline(model, sample_rate=200.0).decimator.prefilter is not None
+    with pytest.raises(ConfigError, match="above 16 Hz"):
+        Pipeline(model, sample_rate=15.0)

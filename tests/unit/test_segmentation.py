@@ -88,3 +88,21 @@ def test_segment_command_json_and_plot(tmp_path):
     two = subprocess.run([sys.executable, "-m", "gaitcast", "segment", "--bvh", "sample:walk", "sample:walk", "--plot", str(out)],
                          capture_output=True, text=True, timeout=120)
     assert two.returncode == 78 and "--plot draws one take" in two.stderr
+
+
+def test_a_floor_that_is_not_flat_keeps_every_step():
+    """The bundled walk on a floor that rises 4 cm over the take (CMU's floors drift
+    2 to 4 cm within a take): with each point's level taken locally every cycle is
+    still found; with one level for the whole take (models before it) steps are lost."""
+    from dataclasses import replace
+
+    from gaitcast.models.contacts import ContactThresholds
+
+    walk = read_bvh(resolve_bvh("sample:walk"))
+    translations = walk.translations.copy()
+    translations[:, 0, 1] += np.linspace(0.0, 0.04, walk.num_frames)
+    ramped = replace(walk, translations=translations)
+    local = sg.segment_motion(ramped)
+    assert local.completeness() == {"walk": {"cycles": 7, "complete": 7, "strict": 7}}
+    whole = sg.segment_motion(ramped, config=sg.SegmentationConfig(contacts=ContactThresholds(floor_window=0.0)))
+    assert whole.completeness().get("walk", {}).get("complete", 0) < 7
