@@ -283,14 +283,15 @@ def test_the_clock_map_stays_true_under_the_fault_line(emulator):
     25 s (72.4), so that figure is not asserted here (the unit simulation asserts it
     for light delays)."""
     faults = ("--rate", str(RATE), "--corrupt-rate", "0.005", "--drop-rate", "0.001", "--garbage-at-connect", "--already-streaming")
-    runs = {}
     for drift in (0.0, 80.0):
+        # One after the other: two emulators and two readers at once on a 2-core CI
+        # machine delay the host's receive times by more than the clock map measures
+        # (it once read -21 ppm for a true clock that way).
         emu = emulator(*faults, "--drift-ppm", str(drift), "--seed", "5")
-        runs[drift] = subprocess.Popen(
+        proc = subprocess.Popen(
             [sys.executable, "-m", "gaitcast", "imu", "--serial-url", emu.url, "--rate", str(RATE), "--duration", "25", "--json"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
-    for drift, proc in runs.items():
         out, err = proc.communicate(timeout=90)
         assert proc.returncode == 0, err[-2000:]
         summary = json.loads(out)
