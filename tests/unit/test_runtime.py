@@ -343,3 +343,15 @@ def test_settings_that_would_do_nothing_or_the_wrong_thing_are_refused():
                      ("hmm:k=8", "names a run"), ("knn_blend:k=8", "names a run"), ("p:nope=1", "KEY=VALUE"), ("p:reactive=true,variant=window", "online variant")):
         with pytest.raises(ConfigError, match=why):
             parse_variant(bad, base)
+
+
+def test_train_records_its_anti_alias_filter_and_floor_window(tmp_path, capsys):
+    """--anti-alias 0 and --floor-window 0 make a model of before 2026-12-20's kind
+    (and say so in the file); a cutoff the 200 Hz virtual sensor cannot carry is refused."""
+    out = tmp_path / "old-kind.gcm"
+    assert cli(["train", "--bvh", "sample:walk", "--holdout", "0", "--anti-alias", "0", "--floor-window", "0", "-o", str(out), "--json"]) == 0
+    config = TrainConfig.of_model(HierarchicalModel.load(str(out)))
+    assert config.features.anti_alias_hz == 0.0 and config.segmentation.contacts.floor_window == 0.0
+    assert config.sensor == "realistic"  # the default since then
+    assert cli(["train", "--bvh", "sample:walk", "--anti-alias", "150", "-o", str(tmp_path / "x.gcm")]) == 78
+    assert "below 100 Hz" in capsys.readouterr().err

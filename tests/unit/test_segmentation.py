@@ -84,6 +84,8 @@ def test_segment_command_json_and_plot(tmp_path):
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["by_behaviour"]["walk"]["complete_share"] == 1.0
+    assert summary["frames"] == 273 and 0.5 < summary["segmented_share"] <= 1.0
+    assert summary["files"][0]["segmented_frames"] == round(summary["segmented_share"] * 273)
     assert out.read_bytes()[:4] == b"\x89PNG"
     two = subprocess.run([sys.executable, "-m", "gaitcast", "segment", "--bvh", "sample:walk", "sample:walk", "--plot", str(out)],
                          capture_output=True, text=True, timeout=120)
