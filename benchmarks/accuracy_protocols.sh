@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The accuracy numbers of the README's "How good", reproduced (about five hours on
+# The accuracy numbers of the README's "How good", reproduced (about seven hours on
 # 2 cores: every cross-validation trains a network per fold). Every number comes from `gaitcast evaluate` on people or sessions the
 # scored model never trained on, with the baselines in the same run (their window
 # and K chosen on the model's own validation takes, never on scored ones).
@@ -24,10 +24,21 @@ print(' '.join('$B/' + e['file'] for e in load_model(sys.argv[1]).meta['provenan
 PAPER="--compare hmm-reactive:estimator=hmm,reactive=true --compare hmm-phase:estimator=hmm,candidates=phase --compare hmm-paper:estimator=hmm,reactive=true,candidates=phase"
 "$G" evaluate --cross-validate subjects --folds 5 --bvh "$C" $PAPER --json > "$OUT/cross_subject.json"
 "$G" evaluate --cross-validate subjects --folds 5 --bvh "$C" --json --no-baselines --noise high --misalign 10 > "$OUT/cross_subject_noise.json"
-# The realistic sensor (an on-board AHRS's orientation, biases, the strap elsewhere), trained and scored.
-"$G" evaluate --cross-validate subjects --folds 5 --bvh "$C" --sensor realistic --json > "$OUT/cross_subject_realistic.json"
+# The ideal sensor (the true orientation) against the realistic one, the default since 2026-12-20.
+"$G" evaluate --cross-validate subjects --folds 5 --bvh "$C" --sensor ideal --json > "$OUT/cross_subject_ideal.json"
 # Sessions never seen: train on one corpus, score on the other (both directions).
 "$G" evaluate --cross-corpus --bvh "$C" "$B" --label "$LABEL" --json > "$OUT/cross_corpus.json"
+# The README's CMU -> Bandai row: the bundled default on every third Bandai take, and
+# what each change of 2026-12-20 did (a model without it, on the same takes).
+THIRD=$(ls "$B"/*.bvh | awk 'NR % 3 == 1')
+"$G" evaluate --model default --bvh $THIRD --train-dir "$C" --label "$LABEL" --json > "$OUT/cmu_to_bandai.json"
+"$G" evaluate --model default --bvh $THIRD --label "$LABEL" --json --no-baselines --sensor ideal > "$OUT/cmu_to_bandai_ideal.json"
+"$G" evaluate --model default --bvh $THIRD --label "$LABEL" --json --no-baselines --noise high --misalign 10 > "$OUT/cmu_to_bandai_noise.json"
+for without in "--sensor ideal" "--anti-alias 0" "--floor-window 0"; do
+    name=$(echo "$without" | tr -cd 'a-z0-9')
+    "$G" train --bvh "$C" --learned $without -o "$OUT/without_$name.gcm" --json > "$OUT/without_${name}_train.json"
+    "$G" evaluate --model "$OUT/without_$name.gcm" --bvh $THIRD --label "$LABEL" --json --no-baselines > "$OUT/cmu_to_bandai_without_$name.json"
+done
 # Within the Bandai session, by style (its three actors are not labelled): train on
 # four styles, score on two (youthful, the third, chose the runtime's defaults).
 "$G" train --bvh $(ls "$B"/*.bvh | grep -E '_(active|exhausted|feminine|normal)_') -o "$OUT/style.gcm" --json > "$OUT/style_train.json"
