@@ -381,9 +381,10 @@ def check_resources(config: DaemonConfig, where: str = "config") -> None:
             resolve_estimator(model, config.runtime.estimator)
         except ModelError as e:
             mistakes.append(f"runtime.estimator: {config.runtime.estimator!r} with the model {config.model.path}: {e}")
-        features = TrainConfig.of_model(model).features
-        if features.anti_alias_hz and not config.sensor.rate_hz > 2 * features.anti_alias_hz:
-            mistakes.append(f"sensor.rate_hz {config.sensor.rate_hz:g}: the model {config.model.path} low-passes at {features.anti_alias_hz:g} Hz, which needs a rate above {2 * features.anti_alias_hz:g} Hz")
+        try:
+            TrainConfig.of_model(model).features.prefilter(3, config.sensor.rate_hz)
+        except ValueError as e:
+            mistakes.append(f"sensor.rate_hz {config.sensor.rate_hz:g}: the model {config.model.path}'s anti-alias filter: {e}")
     curve = config.curve
     if curve.server_secret_key:
         import zmq

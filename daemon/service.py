@@ -263,7 +263,7 @@ class Daemon:
         old = self.pipeline
         try:
             pipe = Pipeline(model, self.config.runtime, sample_rate=self.config.sensor.rate_hz)
-        except ModelError as e:  # e.g. runtime.estimator "learned" and a model without one
+        except (ModelError, ConfigError) as e:  # runtime.estimator "learned" and a model without one; a rate its filter cannot run at
             raise ConfigError(f"reload-model: {spec}: {e}") from None
         pipe.warm_up()
         old.flush(time.monotonic_ns(), self._publish)  # the old model's last, open frame

@@ -21,11 +21,12 @@ def positive_float(text: str) -> float:
     return value
 
 
-def non_negative_float(text: str) -> float:
-    """A number >= 0."""
-    value = _parse(text, float, "a number")
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
+def floor_window(text: str) -> float:
+    """Seconds of a foot point's floor level: 0 (the whole take) or at least 0.5 (a
+    shorter window would hold no stance and take every still frame for the floor)."""
+    value = _parse(text, float, "a number of seconds")
+    if not (value == 0 or value >= 0.5):
+        raise argparse.ArgumentTypeError(f"0 (the whole take) or at least 0.5 s, got {text}")
     return value
 
 

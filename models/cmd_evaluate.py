@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frame-time", type=positive_float, help="seconds per BVH frame, overriding the header")
     p.add_argument("--noise", default="low", choices=NoiseModel.LEVELS, help="sensor noise of the evaluated takes (default low, as trained)")
     p.add_argument("--misalign", type=float, default=0.0, metavar="DEG", help="sensor mounting misalignment, degrees")
-    p.add_argument("--sensor", choices=NoiseModel.SENSORS, default="realistic", help="the evaluated takes' virtual sensor: realistic (an on-board AHRS's orientation, per-take biases, scale errors and strap placement; the default) or ideal (the true orientation); with --cross-validate, the training takes' too")
+    p.add_argument("--sensor", choices=NoiseModel.SENSORS, default=EvalConfig.sensor, help="the evaluated takes' virtual sensor: realistic (an on-board AHRS's orientation, per-take biases, scale errors and strap placement; the default) or ideal (the true orientation); with --cross-validate, the training takes' too")
     p.add_argument("--variant", choices=VARIANTS, default="online", help="forward-pass window variant (default online)")
     p.add_argument("--window", type=int, default=RuntimeConfig.window, help="frames re-run by --variant window")
     p.add_argument("--cleanup", action="store_true", help="switch the foot clean-up on (off by default: it costs accuracy)")
@@ -104,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.cross_validate not in (None, "corpora"):
             raise ConfigError(f"--cross-corpus and --cross-validate {args.cross_validate}: choose one")
         args.cross_validate = "corpora"
+    if args.only_folds and not args.cross_validate:
+        raise ConfigError("--only-folds: only with --cross-validate (or --cross-corpus)")
     if args.cross_validate:
         return _cross_validate(args, runtime)
     model_path = resolve_model(args.model)

@@ -18,7 +18,7 @@ import os
 import sys
 
 from gaitcast.errors import ConfigError
-from gaitcast.argtypes import non_negative_float, positive_float
+from gaitcast.argtypes import floor_window, positive_float
 from gaitcast.models.contacts import ContactThresholds
 from gaitcast.models.samples import expand_bvh
 from gaitcast.models.segmentation import SegmentationConfig, segment_motion
@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bvh", nargs="+", required=True, help="BVH takes or folders (every .bvh below them), or sample:walk")
     p.add_argument("--frame-time", type=positive_float, help="seconds per BVH frame, overriding the header")
     p.add_argument("--plot", help="draw contacts, crossings and phases of the (single) take to this PNG")
-    p.add_argument("--floor-window", type=non_negative_float, default=ContactThresholds.floor_window, metavar="S",
+    p.add_argument("--floor-window", type=floor_window, default=ContactThresholds.floor_window, metavar="S",
                    help="seconds around each frame in which a foot point's floor level is taken (default %(default)s; 0: the whole take, as models before 2026-12-20)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p

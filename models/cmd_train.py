@@ -22,7 +22,7 @@ import shlex
 import sys
 from dataclasses import replace
 
-from gaitcast.argtypes import non_negative_float, segment_frames
+from gaitcast.argtypes import floor_window, segment_frames
 from gaitcast.errors import ConfigError
 from gaitcast.models.contacts import ContactThresholds
 from gaitcast.models.corpora import CORPORA
@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--misalign", type=float, default=TrainConfig.misalign_deg, metavar="DEG", help="turn each take's virtual sensor this far about a random axis (mounting variety; default %(default)s)")
     p.add_argument("--segment-frames", type=segment_frames, default=TrainConfig.segment_frames, help="segment budget: about this many 30 Hz frames of phase segments, shared by the corpora (default %(default)s: on the CMU corpus about 64k states, a file of about 15 MB)")
     p.add_argument("--anti-alias", type=float, default=ANTI_ALIAS_HZ, metavar="HZ", help="cutoff of the low-pass before the 30 Hz bins, in training and in the daemon (default %(default)s; 0: none, as models before 2026-12-20)")
-    p.add_argument("--floor-window", type=non_negative_float, default=ContactThresholds.floor_window, metavar="S", help="seconds around each frame in which a foot point's floor level is taken for the contacts (default %(default)s; 0: the whole take, as models before 2026-12-20)")
+    p.add_argument("--floor-window", type=floor_window, default=ContactThresholds.floor_window, metavar="S", help="seconds around each frame in which a foot point's floor level is taken for the contacts (default %(default)s; 0: the whole take, as models before 2026-12-20)")
     p.add_argument("--corpus-weight", action="append", default=[], metavar="NAME=W", help="a corpus' share of the budget (repeatable; corpora not named weigh 1): bandai-namco-2, cmu, other")
     p.add_argument("--learned", action="store_true", help="train the learned estimator too, into the same file (needs gaitcast[train]: JAX and optax)")
     p.add_argument("--network-steps", type=int, default=NetworkConfig.steps, metavar="N", help="with --learned: optimiser steps (default %(default)s)")

@@ -151,7 +151,8 @@ class Decimator:
         emitting thousands of empty frames (or dropping every later sample as late).
     prefilter : LowPass, optional
         Applied to the samples kept, in order, before they are binned; restarted at
-        each discontinuity.
+        each discontinuity. A shorter gap it runs through: its memory of the samples
+        before it (about 30 ms at 8 Hz) fades within the first frame or two after.
 
     Attributes
     ----------
@@ -167,6 +168,8 @@ class Decimator:
     ) -> None:
         if not rate > 0:
             raise ValueError("rate must be positive")
+        if prefilter is not None and prefilter.state.shape[2] != channels:
+            raise ValueError(f"a prefilter of {prefilter.state.shape[2]} channels for {channels}")
         self.channels = channels
         self.prefilter = prefilter
         self._one = np.zeros((1, channels))  # the filtered copy of a single sample

@@ -45,3 +45,19 @@ def test_the_default_model_runs_its_learned_estimator_and_bandai_nc_the_hmm():
     assert default.meta["learned_estimator"]["frames"] > 200_000  # every training take (validation ones excepted)
     nc = HierarchicalModel.load(resolve_model("bandai-nc"))
     assert resolve_estimator(nc, "auto") == "hmm"
+
+
+def test_a_model_made_before_the_filter_and_the_local_floor_keeps_its_ways():
+    """bandai-nc (2026-12-17) names neither an anti-alias filter nor a floor window:
+    it runs and is evaluated as it was made (no filter, the whole take's floor level,
+    the ideal sensor); the default of 2026-12-20 names all three."""
+    from gaitcast.models.hmm import HierarchicalModel
+    from gaitcast.models.training import TrainConfig
+
+    nc = HierarchicalModel.load(resolve_model("bandai-nc"))
+    assert "anti_alias_hz" not in nc.meta["imu_features"] and "floor_window" not in nc.meta["segmentation"]["contacts"]
+    old = TrainConfig.of_model(nc)
+    assert old.features.anti_alias_hz == 0.0 and old.features.prefilter(12, 200.0) is None
+    assert old.segmentation.contacts.floor_window == 0.0 and old.sensor == "ideal"
+    new = TrainConfig.of_model(HierarchicalModel.load(resolve_model("default")))
+    assert new.features.anti_alias_hz == 8.0 and new.segmentation.contacts.floor_window == 2.0 and new.sensor == "realistic"

@@ -164,7 +164,7 @@ def test_check_resources_refuses_the_learned_estimator_of_a_model_without_one():
 
 def test_check_resources_refuses_a_sensor_rate_the_models_anti_alias_filter_cannot_run_at():
     check_resources(load_config(None, {"sensor.rate_hz": 17.0}))  # the default's 8 Hz low-pass needs more than 16 Hz
-    with pytest.raises(ConfigError, match=r"^config: sensor\.rate_hz 10: the model default low-passes at 8 Hz, which needs a rate above 16 Hz$"):
+    with pytest.raises(ConfigError, match=r"^config: sensor\.rate_hz 10: the model default's anti-alias filter: an anti-alias cutoff of 8 Hz needs a sample rate above 16 Hz, got 10$"):
         check_resources(load_config(None, {"sensor.rate_hz": 10.0}))
     check_resources(load_config(None, {"sensor.rate_hz": 10.0, "model.path": "bandai-nc"}))  # made before the filter: none
 

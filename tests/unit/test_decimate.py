@@ -142,3 +142,8 @@ def test_filtered_decimation_chunked_equals_sample_by_sample_and_restarts_at_jum
     jump = np.flatnonzero(t >= 100)[0]
     fresh = decimate(t[jump:], x[jump:], prefilter=LowPass(3, 200.0, 8.0))
     np.testing.assert_allclose(whole.values[-len(fresh):], fresh.values, atol=1e-12)
+
+
+def test_a_prefilter_of_other_channels_is_refused():
+    with pytest.raises(ValueError, match="3 channels for 4"):
+        Decimator(4, prefilter=LowPass(3, 200.0, 8.0))

@@ -355,3 +355,8 @@ def test_train_records_its_anti_alias_filter_and_floor_window(tmp_path, capsys):
     assert config.sensor == "realistic"  # the default since then
     assert cli(["train", "--bvh", "sample:walk", "--anti-alias", "150", "-o", str(tmp_path / "x.gcm")]) == 78
     assert "below 100 Hz" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # a window holding no stance would take every still frame for the floor
+        cli(["train", "--bvh", "sample:walk", "--floor-window", "0.1", "-o", str(tmp_path / "x.gcm")])
+    assert e.value.code == 2 and "at least 0.5 s" in capsys.readouterr().err
+    assert cli(["evaluate", "--bvh", "sample:walk", "--only-folds", "1", "--no-baselines"]) == 78
+    assert "only with --cross-validate" in capsys.readouterr().err
