@@ -15,7 +15,7 @@ LABEL='dataset-2_([a-z-]+)_'
 PY=${PYTHON:-.venv/bin/python}
 mkdir -p "$OUT"
 validation() {  # the validation takes a model records in its provenance (held out by take)
-    "$PY" -c "import sys; from gaitcast.models.model_file import load_model
+    "$PY" -c "import sys; from gaitcast.models.learning.model_file import load_model
 print(' '.join('$B/' + e['file'] for e in load_model(sys.argv[1]).meta['provenance']['validation_files']))" "$1"
 }
 # The headline: people never seen. CMU, five folds of whole subjects; each fold's

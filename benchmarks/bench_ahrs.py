@@ -4,7 +4,7 @@
 
 On the realistic virtual sensor of one take (strap, biases and noise drawn with
 ``--seed``), runs x-io's Fusion (``imufusion``, what ``--sensor realistic`` uses,
-:data:`gaitcast.models.virtual_imu.AHRS_SETTINGS`) and, if the ``ahrs`` package is
+:data:`gaitcast.models.sensor.virtual_imu.AHRS_SETTINGS`) and, if the ``ahrs`` package is
 installed (``pip install ahrs``; not a dependency), its Madgwick and Mahony
 filters, each started at the true orientation; prints microseconds per sample and
 the tilt error (degrees) of the gravity direction each estimates, against the
@@ -19,10 +19,11 @@ import time
 
 import numpy as np
 
-from gaitcast.models import canonical, quat
-from gaitcast.models.retarget import load_take
-from gaitcast.models.samples import resolve_bvh
-from gaitcast.models.virtual_imu import _EARTH_TO_WORLD, UP, NoiseModel, ahrs_orientation, synthesize_imu
+from gaitcast.models import quat
+from gaitcast.models.motion import canonical
+from gaitcast.models.motion.retarget import load_take
+from gaitcast.models.motion.samples import resolve_bvh
+from gaitcast.models.sensor.virtual_imu import _EARTH_TO_WORLD, UP, NoiseModel, ahrs_orientation, synthesize_imu
 
 
 def tilt_deg(truth: np.ndarray, estimate: np.ndarray) -> np.ndarray:

@@ -25,8 +25,8 @@ FRAME_TIME_OVERRIDES = {"pfnn-60hz": 1 / 60}
 def one(path: str) -> tuple[str, int, int, str]:
     """(scheme, mocap frames, IMU samples, error) of one take."""
     from gaitcast.errors import GaitcastError
-    from gaitcast.models.retarget import load_take
-    from gaitcast.models.virtual_imu import synthesize_imu
+    from gaitcast.models.motion.retarget import load_take
+    from gaitcast.models.sensor.virtual_imu import synthesize_imu
 
     frame_time = next((t for folder, t in FRAME_TIME_OVERRIDES.items() if f"{os.sep}{folder}{os.sep}" in path), None)
     try:

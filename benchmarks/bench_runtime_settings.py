@@ -19,10 +19,10 @@ import time
 
 import numpy as np
 
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.runtime import Reconstructor, RuntimeConfig
-from gaitcast.models.samples import resolve_bvh, resolve_model
-from gaitcast.models.training import TrainConfig, prepare_take
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.learning.training import TrainConfig, prepare_take
+from gaitcast.models.motion.samples import resolve_bvh, resolve_model
+from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig
 
 SETTINGS = {
     "before take continuity (take_continuity = 0)": RuntimeConfig(take_continuity=0.0),

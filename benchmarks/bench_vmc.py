@@ -20,8 +20,8 @@ import numpy as np
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.samples import resolve_model
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.motion.samples import resolve_model
 from gaitcast.protocol.vmc import VmcEncoder
 
 

@@ -6,7 +6,7 @@ For every ``--every``-th take of each corpus in ../shared/data (the CMU corpus a
 24 fps, the Bandai one at 30), synthesises the ideal shin IMU at 200 Hz and prints
 the share of the accelerometer's and the gyro's variance (their means removed)
 above 8, 12 and 15 Hz (Welch periodograms), before and after the anti-alias
-low-pass new models use (:data:`gaitcast.models.training.ANTI_ALIAS_HZ`). The
+low-pass new models use (:data:`gaitcast.models.learning.training.ANTI_ALIAS_HZ`). The
 figures the README quotes for the anti-alias filter come from here.
 """
 
@@ -19,11 +19,11 @@ import os
 import numpy as np
 from scipy.signal import welch
 
-from gaitcast.models.decimate import LowPass
-from gaitcast.models.retarget import load_take
-from gaitcast.models.samples import expand_bvh
-from gaitcast.models.training import ANTI_ALIAS_HZ, order_paths
-from gaitcast.models.virtual_imu import synthesize_imu
+from gaitcast.models.learning.training import ANTI_ALIAS_HZ, order_paths
+from gaitcast.models.motion.retarget import load_take
+from gaitcast.models.motion.samples import expand_bvh
+from gaitcast.models.sensor.decimate import LowPass
+from gaitcast.models.sensor.virtual_imu import synthesize_imu
 
 RATE = 200.0
 BANDS = (8.0, 12.0, 15.0)

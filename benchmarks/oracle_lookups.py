@@ -4,7 +4,7 @@ training takes comes when it knows part of the true motion exactly.
     python benchmarks/oracle_lookups.py --model default --bvh <takes> [--label REGEX] [--train-dir DIR] [--json]
 
 Run on the same takes as `gaitcast evaluate` and read its figures beside the
-method's `mpjpe_cm` (the oracle knows the heading too; see gaitcast.models.oracle).
+method's `mpjpe_cm` (the oracle knows the heading too; see gaitcast.models.evaluation.oracle).
 `right_shin` knows the exact 3D path of the right knee and ankle relative to the
 hips over the last half second, `legs` that of both legs: references for what a
 lookup gets from far more than one shin sensor measures, not bounds. About 6
@@ -17,10 +17,10 @@ import argparse
 import json
 import os
 
-from gaitcast.models import evaluation as ev
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.oracle import KNOWLEDGE, oracle_lookups
-from gaitcast.models.samples import resolve_model
+from gaitcast.models.evaluation import scoring as ev
+from gaitcast.models.evaluation.oracle import KNOWLEDGE, oracle_lookups
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.motion.samples import resolve_model
 
 
 def main() -> None:

@@ -41,10 +41,10 @@ from gaitcast.argtypes import positive_float, probability
 from gaitcast.daemon.emulator import U32, EmulatedSensor, Settings
 from gaitcast.daemon.emulator_tss3 import EmulatedSensor3, Settings3
 from gaitcast.errors import ConfigError, DeviceError
-from gaitcast.models.imu_io import load_imu
-from gaitcast.models.retarget import load_take
-from gaitcast.models.samples import resolve_bvh
-from gaitcast.models.virtual_imu import NoiseModel, synthesize_imu
+from gaitcast.models.motion.retarget import load_take
+from gaitcast.models.motion.samples import resolve_bvh
+from gaitcast.models.sensor.imu_io import load_imu
+from gaitcast.models.sensor.virtual_imu import NoiseModel, synthesize_imu
 from gaitcast.protocol import threespace as ts
 from gaitcast.protocol import tss3
 

@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-from gaitcast.daemon.sensor import FIRMWARE_CHOICES, ThreeSpaceSensor
-from gaitcast.models.decimate import Decimator
-from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_frame_features, imu_sample_channels
 from gaitcast.argtypes import positive_float
+from gaitcast.daemon.sensor import FIRMWARE_CHOICES, ThreeSpaceSensor
+from gaitcast.models.sensor.decimate import Decimator
+from gaitcast.models.sensor.features import FRAME_RATE, ImuFeatureConfig, imu_frame_features, imu_sample_channels
 
 
 def build_parser() -> argparse.ArgumentParser:

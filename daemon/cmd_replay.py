@@ -59,7 +59,7 @@ from gaitcast.errors import ConfigError, DataError, ModelError
 from gaitcast.protocol import wire
 
 if TYPE_CHECKING:  # the daemon's runtime is imported only when a replay runs
-    from gaitcast.models.runtime import RuntimeConfig
+    from gaitcast.models.runtime.reconstructor import RuntimeConfig
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +80,7 @@ def recorded_runtime(settings: dict, where: str = "recording") -> RuntimeConfig:
     """The runtime settings a recording's header names; a setting it lacks (or
     leaves null) is what it did when the recording was made (:data:`RECORDED_BEFORE`),
     not today's default; settings this gaitcast does not know are logged and ignored."""
-    from gaitcast.models.runtime import RECORDED_BEFORE, RuntimeConfig  # numba: only when replaying
+    from gaitcast.models.runtime.reconstructor import RECORDED_BEFORE, RuntimeConfig  # numba: only when replaying
 
     known = {f.name for f in dataclasses.fields(RuntimeConfig)}
     unknown = sorted(set(settings) - known)
@@ -165,9 +165,9 @@ def replay(args: argparse.Namespace) -> dict[str, Any]:
     from gaitcast.daemon.recording import Flush, ReAnchor, RecordingReader
     from gaitcast.daemon.sensor import ImuSample
     from gaitcast.daemon.service import imu_fields, meta_fields, pose_fields
-    from gaitcast.models.features import FRAME_RATE
-    from gaitcast.models.hmm import HierarchicalModel
-    from gaitcast.models.samples import resolve_model
+    from gaitcast.models.learning.hmm import HierarchicalModel
+    from gaitcast.models.motion.samples import resolve_model
+    from gaitcast.models.sensor.features import FRAME_RATE
 
     t_start = time.monotonic()
     reader = RecordingReader(args.recording)

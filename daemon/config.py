@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gaitcast.errors import ConfigError, ProtocolError
-from gaitcast.models.runtime import RuntimeConfig
+from gaitcast.models.runtime.reconstructor import RuntimeConfig
 from gaitcast.protocol.tss3 import FIRMWARE_CHOICES
 from gaitcast.protocol.vmc import parse_target
 from gaitcast.protocol.wire import check_subject
@@ -111,7 +111,7 @@ class VmcConfig:
 class DaemonConfig:
     """The whole file. Top-level keys: ``subject``; tables ``[sensor]``,
     ``[model]``, ``[publish]``, ``[runtime]`` (the reconstructor's settings,
-    :class:`gaitcast.models.runtime.RuntimeConfig`), ``[record]``, ``[control]``,
+    :class:`gaitcast.models.runtime.reconstructor.RuntimeConfig`), ``[record]``, ``[control]``,
     ``[curve]``, ``[vmc]``."""
 
     subject: str = "ped01"
@@ -366,10 +366,10 @@ def check_resources(config: DaemonConfig, where: str = "config") -> None:
         One line per problem, each naming ``where`` and the key path.
     """
     from gaitcast.errors import ModelError
-    from gaitcast.models.hmm import HierarchicalModel
-    from gaitcast.models.runtime import resolve_estimator
-    from gaitcast.models.samples import resolve_model
-    from gaitcast.models.training import TrainConfig
+    from gaitcast.models.learning.hmm import HierarchicalModel
+    from gaitcast.models.learning.training import TrainConfig
+    from gaitcast.models.motion.samples import resolve_model
+    from gaitcast.models.runtime.reconstructor import resolve_estimator
 
     mistakes = []
     try:

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gaitcast.models import quat
-from gaitcast.models.virtual_imu import GRAVITY, ImuStream
+from gaitcast.models.sensor.virtual_imu import GRAVITY, ImuStream
 from gaitcast.protocol import threespace as ts
 
 U32 = 1 << 32

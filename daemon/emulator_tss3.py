@@ -29,7 +29,7 @@ import numpy as np
 
 from gaitcast.daemon.emulator import EmulatedSensor
 from gaitcast.errors import ProtocolError
-from gaitcast.models.virtual_imu import GRAVITY
+from gaitcast.models.sensor.virtual_imu import GRAVITY
 from gaitcast.protocol import tss3
 
 FIRMWARE_VERSION = "3.0.8"

@@ -16,11 +16,11 @@ import numpy as np
 
 from gaitcast.daemon.sensor import ImuSample
 from gaitcast.errors import ConfigError
-from gaitcast.models.decimate import Decimator, Frames
-from gaitcast.models.features import FRAME_RATE, imu_frame_features, imu_sample_channels, sensor_forward, sensor_yaw
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.runtime import Pose, Reconstructor, RuntimeConfig
-from gaitcast.models.training import TrainConfig
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.learning.training import TrainConfig
+from gaitcast.models.runtime.reconstructor import Pose, Reconstructor, RuntimeConfig
+from gaitcast.models.sensor.decimate import Decimator, Frames
+from gaitcast.models.sensor.features import FRAME_RATE, imu_frame_features, imu_sample_channels, sensor_forward, sensor_yaw
 from gaitcast.protocol.wire import FLAG_LOW_CONFIDENCE, FLAG_NO_SAMPLES, FLAG_RESET, LOW_CONFIDENCE
 
 MAX_GAP_S = 0.5

@@ -203,7 +203,7 @@ def make_header(
     model : dict, optional
         ``{"path", "id", "hash"}``: the model spec as configured, its file name, its SHA-256.
     runtime : dict, optional
-        The reconstructor's settings (:class:`~gaitcast.models.runtime.RuntimeConfig` as a dict).
+        The reconstructor's settings (:class:`~gaitcast.models.runtime.reconstructor.RuntimeConfig` as a dict).
     publish : dict, optional
         Publishing settings replay reproduces (``imu``, ``meta_interval_s``).
     wall_ns, mono_ns : int, optional

@@ -46,7 +46,7 @@ import serial
 
 from gaitcast.daemon.sensor_clock import HostClockMap, SensorTimeline
 from gaitcast.errors import DeviceError
-from gaitcast.models.virtual_imu import GRAVITY
+from gaitcast.models.sensor.virtual_imu import GRAVITY
 from gaitcast.protocol import threespace as ts
 from gaitcast.protocol import tss3
 

@@ -25,16 +25,16 @@ import zmq
 from gaitcast import __version__
 from gaitcast.daemon.config import DaemonConfig
 from gaitcast.daemon.control import ControlServer
-from gaitcast.errors import ConfigError, ModelError
 from gaitcast.daemon.pipeline import MAX_GAP_S, Frame, Pipeline
 from gaitcast.daemon.publisher import Publisher
 from gaitcast.daemon.recording import RecordingError, RecordingWriter, clock_anchor, make_header, recording_name
 from gaitcast.daemon.sd_notify import Notifier
 from gaitcast.daemon.sensor import ThreeSpaceSensor
-from gaitcast.models.features import FRAME_RATE
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.runtime import phase_names
-from gaitcast.models.samples import resolve_model
+from gaitcast.errors import ConfigError, ModelError
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.motion.samples import resolve_model
+from gaitcast.models.runtime.reconstructor import phase_names
+from gaitcast.models.sensor.features import FRAME_RATE
 from gaitcast.protocol import wire
 from gaitcast.protocol.vmc import VmcSender, parse_target
 from gaitcast.protocol.wire import FLAG_NO_SAMPLES, pack_floats

@@ -19,12 +19,12 @@ from gaitcast.errors import GaitcastError
 
 # name -> (module, one-line help). Only commands that exist are listed.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "synth-imu": ("gaitcast.models.cmd_synth_imu", "synthesise the shin IMU of a BVH take (file, 30 Hz features, plot)"),
-    "train": ("gaitcast.models.cmd_train", "train a model file from BVH takes"),
-    "segment": ("gaitcast.models.cmd_segment", "gait cycles and phases of BVH takes (stats, a plot)"),
-    "evaluate": ("gaitcast.models.cmd_evaluate", "score a model on held-out BVH takes against baselines"),
-    "info": ("gaitcast.models.cmd_info", "what a model file is: body, licence and credits, training data"),
-    "bench": ("gaitcast.models.cmd_bench", "per-frame inference latency by model size, warm-up, memory"),
+    "synth-imu": ("gaitcast.models.sensor.cmd_synth_imu", "synthesise the shin IMU of a BVH take (file, 30 Hz features, plot)"),
+    "train": ("gaitcast.models.learning.cmd_train", "train a model file from BVH takes"),
+    "segment": ("gaitcast.models.learning.cmd_segment", "gait cycles and phases of BVH takes (stats, a plot)"),
+    "evaluate": ("gaitcast.models.evaluation.cmd_evaluate", "score a model on held-out BVH takes against baselines"),
+    "info": ("gaitcast.models.learning.cmd_info", "what a model file is: body, licence and credits, training data"),
+    "bench": ("gaitcast.models.runtime.cmd_bench", "per-frame inference latency by model size, warm-up, memory"),
     "imu": ("gaitcast.daemon.cmd_imu", "read a 3-Space sensor: live 30 Hz IMU features and driver counters"),
     "emulate": ("gaitcast.daemon.cmd_emulate", "emulate a 3-Space sensor on a pty or TCP port, with fault injection"),
     "run": ("gaitcast.daemon.cmd_run", "the daemon: sensor -> 30 Hz poses -> ZeroMQ (wire protocol v1)"),

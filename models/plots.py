@@ -8,8 +8,8 @@ import os
 import numpy as np
 
 from gaitcast.errors import GaitcastError
-from gaitcast.models.contacts import POINTS, FootContacts
-from gaitcast.models.virtual_imu import ImuStream
+from gaitcast.models.learning.contacts import POINTS, FootContacts
+from gaitcast.models.sensor.virtual_imu import ImuStream
 
 
 def _pyplot():
@@ -49,7 +49,7 @@ def plot_sensor_models(path: str | os.PathLike, ideal: ImuStream, true_orientati
     title : str
     """
     from gaitcast.models import quat
-    from gaitcast.models.virtual_imu import UP
+    from gaitcast.models.sensor.virtual_imu import UP
 
     plt = _pyplot()
     fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True, gridspec_kw={"height_ratios": [3, 3, 1.6, 1.6]})
@@ -133,10 +133,10 @@ def plot_segmentation(path: str | os.PathLike, seg, title: str) -> None:
     path : str
         PNG file to write.
     seg : Segmentation
-        From :func:`gaitcast.models.segmentation.segment_motion`.
+        From :func:`gaitcast.models.learning.segmentation.segment_motion`.
     title : str
     """
-    from gaitcast.models.segmentation import PHASES
+    from gaitcast.models.learning.segmentation import PHASES
 
     plt = _pyplot()
     t = seg.times
@@ -181,8 +181,8 @@ def plot_evaluation(path: str | os.PathLike, take, pred, pos_g: np.ndarray, name
 
     Parameters
     ----------
-    take : gaitcast.models.evaluation.TakeData
-    pred : gaitcast.models.evaluation.Prediction
+    take : gaitcast.models.evaluation.scoring.TakeData
+    pred : gaitcast.models.evaluation.scoring.Prediction
     pos_g : ndarray, shape (F, J, 3)
         The prediction's global joint positions, metres.
     names : list of str

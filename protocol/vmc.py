@@ -51,7 +51,7 @@ _IMMEDIATELY = struct.pack(">Q", 1)
 def unity_bone(humanoid: str) -> str:
     """Unity's ``HumanBodyBones`` member of a VRM 1.0 humanoid bone name: the same
     name capitalised (``leftUpperLeg`` -> ``LeftUpperLeg``), as the canonical
-    body's table says (``gaitcast.models.canonical.unity_name``; the protocol
+    body's table says (``gaitcast.models.motion.canonical.unity_name``; the protocol
     stays free of the models)."""
     return humanoid[:1].upper() + humanoid[1:]
 

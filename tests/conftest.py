@@ -19,7 +19,7 @@ import pytest
 
 from gaitcast.children import Child
 from gaitcast.models import quat
-from gaitcast.models.skeleton import Motion, Skeleton
+from gaitcast.models.motion.skeleton import Motion, Skeleton
 
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
@@ -141,8 +141,8 @@ def fixtures() -> Path:
 @pytest.fixture(scope="session")
 def small_model(fixtures):
     """(model, summary) trained on the bundled walk and the run fixture (no validation)."""
-    from gaitcast.models.samples import resolve_bvh
-    from gaitcast.models.training import TrainConfig, train
+    from gaitcast.models.learning.training import TrainConfig, train
+    from gaitcast.models.motion.samples import resolve_bvh
 
     return train([resolve_bvh("sample:walk"), str(fixtures / "bandai_run.bvh")], TrainConfig(holdout=0.0), show_progress=False)
 
@@ -178,7 +178,7 @@ def imu_source():
     import numpy as np
 
     from gaitcast.models import quat
-    from gaitcast.models.virtual_imu import GRAVITY, ImuStream
+    from gaitcast.models.sensor.virtual_imu import GRAVITY, ImuStream
 
     def make(n: int = 400, rate: float = 200.0) -> ImuStream:
         t = np.arange(n) / rate

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from gaitcast.daemon.sensor import SensorState, ThreeSpaceSensor
-from gaitcast.models.virtual_imu import GRAVITY
+from gaitcast.models.sensor.virtual_imu import GRAVITY
 
 pytestmark = pytest.mark.hardware
 

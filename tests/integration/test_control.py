@@ -93,7 +93,7 @@ def test_the_model_file_overwritten_in_place_while_running(stack, tmp_path):
     now broken file is refused and the old model stays."""
     import shutil
 
-    from gaitcast.models.samples import resolve_model
+    from gaitcast.models.motion.samples import resolve_model
 
     model = tmp_path / "model.gcm"
     shutil.copy(resolve_model("default"), model)

@@ -7,11 +7,11 @@ import json
 import pytest
 
 from gaitcast.errors import ConfigError
-from gaitcast.models.cross_validation import cross_validate
-from gaitcast.models.evaluation import EvalConfig
-from gaitcast.models.network_training import NetworkConfig
-from gaitcast.models.runtime import RuntimeConfig
-from gaitcast.models.training import TrainConfig
+from gaitcast.models.evaluation.cross_validation import cross_validate
+from gaitcast.models.evaluation.scoring import EvalConfig
+from gaitcast.models.learning.network_training import NetworkConfig
+from gaitcast.models.learning.training import TrainConfig
+from gaitcast.models.runtime.reconstructor import RuntimeConfig
 
 pytestmark = pytest.mark.data
 SUBJECTS = ("02", "03", "05", "06", "12")

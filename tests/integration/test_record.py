@@ -18,7 +18,7 @@ from bvh import Bvh
 
 from gaitcast.clients.subscriber import Subscriber
 from gaitcast.models import quat
-from gaitcast.models.bvh import read_bvh
+from gaitcast.models.motion.bvh import read_bvh
 from gaitcast.protocol import wire
 
 

@@ -183,7 +183,7 @@ def synthetic_recording(path: str, seconds: float = 3.0) -> int:
 
     from gaitcast.daemon.recording import RecordingWriter, make_header
     from gaitcast.daemon.sensor import ImuSample
-    from gaitcast.models.runtime import RuntimeConfig
+    from gaitcast.models.runtime.reconstructor import RuntimeConfig
 
     header = make_header("ped01", "feedc0ffee00", rate_hz=200.0, runtime=dataclasses.asdict(RuntimeConfig()), model={"path": "default"})
     n = int(seconds * 200)

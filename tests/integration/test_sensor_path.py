@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 from gaitcast.daemon.sensor import SensorState, ThreeSpaceSensor
-from gaitcast.models.decimate import Decimator
-from gaitcast.models.virtual_imu import GRAVITY
+from gaitcast.models.sensor.decimate import Decimator
+from gaitcast.models.sensor.virtual_imu import GRAVITY
 
 RATE = 200.0
 

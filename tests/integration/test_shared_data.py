@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from gaitcast.models.bvh import read_bvh, write_bvh
-from gaitcast.models.joint_map import detect_joint_map
-from gaitcast.models.virtual_imu import synthesize_imu
+from gaitcast.models.motion.bvh import read_bvh, write_bvh
+from gaitcast.models.motion.joint_map import detect_joint_map
+from gaitcast.models.sensor.virtual_imu import synthesize_imu
 
 pytestmark = pytest.mark.data
 
@@ -60,7 +60,7 @@ def test_bandai_round_trip_one_take_per_content(data_dir, tmp_path):
 
 def test_segmentation_yields_the_gait_phases_on_the_bandai_takes(data_dir):
     """Issue 4's yardstick: the share of cycles that yield every phase in order."""
-    from gaitcast.models.segmentation import segment_motion
+    from gaitcast.models.learning.segmentation import segment_motion
 
     folder = data_dir / "bandai-namco-2" / "bvh"
     for content, behaviour, target, step in (("walk", "walk", 0.95, 1), ("run", "run", 0.9, 2)):
@@ -81,8 +81,8 @@ def test_segmentation_yields_the_gait_phases_on_the_bandai_takes(data_dir):
 
 def test_train_on_a_slice_of_the_bandai_set(data_dir, tmp_path):
     """Every tenth take (all behaviours): trains, validates, saves, loads."""
-    from gaitcast.models.hmm import HierarchicalModel
-    from gaitcast.models.training import TrainConfig, train
+    from gaitcast.models.learning.hmm import HierarchicalModel
+    from gaitcast.models.learning.training import TrainConfig, train
 
     paths = [str(p) for p in sorted((data_dir / "bandai-namco-2" / "bvh").glob("*.bvh"))[::10]]
     model, summary = train(paths, TrainConfig(holdout=0.2, validation_frames=300), show_progress=False)
@@ -101,8 +101,8 @@ def test_train_on_two_corpora_rigs_and_rates_at_once(data_dir, fixtures):
     """Bandai (30 fps) and CMU (24 fps, DAZ rig) takes and a Mixamo-rig fixture in one
     model: the budget is shared by the corpus weights, provenance names each file's
     corpus, the licence is the stricter one, and the takes are found again below the data folder."""
-    from gaitcast.models.evaluation import find_training_files
-    from gaitcast.models.training import TrainConfig, train
+    from gaitcast.models.evaluation.scoring import find_training_files
+    from gaitcast.models.learning.training import TrainConfig, train
 
     bandai = [str(p) for p in sorted((data_dir / "bandai-namco-2" / "bvh").glob("dataset-2_walk_*.bvh"))[::12]]
     cmu = [str(p) for p in sorted((data_dir / "cmu-locomotion" / "locomotion").glob("*/*.bvh"))[::25]]
@@ -127,8 +127,8 @@ def test_train_on_two_corpora_rigs_and_rates_at_once(data_dir, fixtures):
 def test_retargeted_takes_go_through_the_sources_joints(data_dir, corpus, pattern, step):
     """Every 60th take of each corpus: hips, knees, ankles, shoulders, elbows, wrists
     and head of the canonical body within 1 cm of the source's, in its proportions."""
-    from gaitcast.models import canonical
-    from gaitcast.models.retarget import retarget
+    from gaitcast.models.motion import canonical
+    from gaitcast.models.motion.retarget import retarget
 
     checked = ("hips", "leftLowerLeg", "rightLowerLeg", "leftFoot", "rightFoot", "leftUpperArm", "rightUpperArm",
                "leftLowerArm", "rightLowerArm", "leftHand", "rightHand", "head")

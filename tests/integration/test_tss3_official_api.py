@@ -11,9 +11,9 @@ import pytest
 from yostlabs.tss3.api import ThreespaceSensor
 
 from gaitcast.daemon.emulator_tss3 import FIRMWARE_VERSION, axis_order_matrix
-from gaitcast.models.bvh import read_bvh
-from gaitcast.models.samples import resolve_bvh
-from gaitcast.models.virtual_imu import GRAVITY, NoiseModel, synthesize_imu
+from gaitcast.models.motion.bvh import read_bvh
+from gaitcast.models.motion.samples import resolve_bvh
+from gaitcast.models.sensor.virtual_imu import GRAVITY, NoiseModel, synthesize_imu
 
 RATE = 200.0
 SERIAL = 0x1234ABCD

@@ -5,7 +5,7 @@ sends the skeleton and then poses in order, and the drop policy and rate limit
 hold. With a real headless Chromium (``/usr/bin/chromium``, driven over the Chrome
 DevTools Protocol with the ``websockets`` client): the page draws poses, shows a
 phase the daemon's meta names, computes the same forward kinematics as
-:func:`gaitcast.models.postprocess.forward_kinematics`, shows a legend of the
+:func:`gaitcast.models.runtime.postprocess.forward_kinematics`, shows a legend of the
 sides' colours and the stream's true rate (also when the page's clock runs ahead,
 as under virtual time), reconnects when the bridge restarts, and its screenshot is
 not blank. With ``GAITCAST_WRITE_DOCS=1`` the screenshot is saved as
@@ -323,7 +323,7 @@ class Browser:
 
 def python_fk(skeleton, pose: dict) -> np.ndarray:
     """World joint positions of a viewer pose message by the project's own kernel."""
-    from gaitcast.models.postprocess import forward_kinematics
+    from gaitcast.models.runtime.postprocess import forward_kinematics
 
     n = len(skeleton.joints)
     parents = np.asarray(skeleton.parents, dtype=np.int64)

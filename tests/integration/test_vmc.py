@@ -20,9 +20,9 @@ import zmq
 
 from gaitcast.clients.subscriber import PoseFrame, Subscriber
 from gaitcast.daemon.service import meta_fields
-from gaitcast.models import canonical
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.samples import resolve_model
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.motion import canonical
+from gaitcast.models.motion.samples import resolve_model
 from gaitcast.protocol import wire
 
 RECEIVER = Path(__file__).resolve().parent / "vmc_receiver"

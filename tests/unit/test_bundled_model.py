@@ -4,10 +4,10 @@ import os
 
 import pytest
 
-from gaitcast.models import canonical
-from gaitcast.models.cmd_info import describe
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.samples import BUNDLED_MODELS, resolve_model
+from gaitcast.models.learning.cmd_info import describe
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.motion import canonical
+from gaitcast.models.motion.samples import BUNDLED_MODELS, resolve_model
 
 
 @pytest.mark.parametrize("name", BUNDLED_MODELS)
@@ -37,8 +37,8 @@ def test_other_model_paths_pass_through():
 
 
 def test_the_default_model_runs_its_learned_estimator_and_bandai_nc_the_hmm():
-    from gaitcast.models.hmm import HierarchicalModel
-    from gaitcast.models.runtime import available_estimators, resolve_estimator
+    from gaitcast.models.learning.hmm import HierarchicalModel
+    from gaitcast.models.runtime.reconstructor import available_estimators, resolve_estimator
 
     default = HierarchicalModel.load(resolve_model("default"))
     assert available_estimators(default) == ["hmm", "learned"] and resolve_estimator(default, "auto") == "learned"
@@ -51,8 +51,8 @@ def test_a_model_made_before_the_filter_and_the_local_floor_keeps_its_ways():
     """bandai-nc (2026-12-17) names neither an anti-alias filter nor a floor window:
     it runs and is evaluated as it was made (no filter, the whole take's floor level,
     the ideal sensor); the default of 2026-12-20 names all three."""
-    from gaitcast.models.hmm import HierarchicalModel
-    from gaitcast.models.training import TrainConfig
+    from gaitcast.models.learning.hmm import HierarchicalModel
+    from gaitcast.models.learning.training import TrainConfig
 
     nc = HierarchicalModel.load(resolve_model("bandai-nc"))
     assert "anti_alias_hz" not in nc.meta["imu_features"] and "floor_window" not in nc.meta["segmentation"]["contacts"]

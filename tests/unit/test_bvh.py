@@ -3,7 +3,7 @@ import pytest
 
 from gaitcast.errors import BVHError, DataError
 from gaitcast.models import quat
-from gaitcast.models.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
+from gaitcast.models.motion.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
 
 SMALL = """HIERARCHY
 ROOT Hips
@@ -85,7 +85,7 @@ def assert_round_trip(m, tmp_path, units="m", same_channels=True):
 
 def test_round_trip_small(tmp_path):
     m = parse_bvh(SMALL, units="cm")
-    from gaitcast.models.skeleton import Motion
+    from gaitcast.models.motion.skeleton import Motion
 
     # Rotations beyond one axis per joint, so an Euler-convention mistake shows.
     rot = m.rotations.copy()
@@ -100,7 +100,7 @@ def test_round_trip_real_fixtures(fixtures, tmp_path, name):
 
 
 def test_round_trip_of_a_skeleton_not_in_depth_first_order(tmp_path):
-    from gaitcast.models.skeleton import Motion, Skeleton
+    from gaitcast.models.motion.skeleton import Motion, Skeleton
 
     # root, a, b, a_child: a_child is listed after b although it hangs from a.
     sk = Skeleton(("root", "a", "b", "a_child"), np.array([-1, 0, 0, 1]), np.eye(4, 3) * 0.1 + 0.05,

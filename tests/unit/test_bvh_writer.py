@@ -8,8 +8,9 @@ from bvh import Bvh
 
 from gaitcast.clients.bvh_writer import JOINT_CHANNELS, ROOT_CHANNELS, BvhLayout, format_bvh, motion_header, yaw_quaternions
 from gaitcast.errors import DataError
-from gaitcast.models import postprocess, quat
-from gaitcast.models.bvh import parse_bvh
+from gaitcast.models import quat
+from gaitcast.models.motion.bvh import parse_bvh
+from gaitcast.models.runtime import postprocess
 
 # Like the daemon's: a folded joint_Root above the hips, whose rest offset is a
 # stage position far from the root (a mocap take's), and a short second chain.

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gaitcast.models.imu_io import load_imu
+from gaitcast.models.sensor.imu_io import load_imu
 
 
 def gaitcast(*args: str, check: bool = False) -> subprocess.CompletedProcess:
@@ -126,7 +126,7 @@ def _reads_bvh() -> set[str]:
 
 def test_a_broken_bvh_is_the_same_error_in_every_command_that_reads_bvh(tmp_path, fixtures):
     from gaitcast.errors import BVHError
-    from gaitcast.models.bvh import read_bvh
+    from gaitcast.models.motion.bvh import read_bvh
 
     data = (fixtures / "cmu_daz_walk.bvh").read_bytes()
     broken = tmp_path / "truncated.bvh"
@@ -238,7 +238,7 @@ def test_check_config_passes_a_good_config_without_binding_its_ports(tmp_path):
 
 def test_a_folder_without_takes_is_a_data_error_like_a_missing_file(tmp_path):
     from gaitcast.errors import ConfigError, DataError
-    from gaitcast.models.samples import expand_bvh
+    from gaitcast.models.motion.samples import expand_bvh
 
     (tmp_path / "empty" / "sub").mkdir(parents=True)
     with pytest.raises(DataError, match="empty: a folder with no .bvh file"):

@@ -1,6 +1,6 @@
 import numpy as np
 
-from gaitcast.models.contacts import POINTS, foot_contacts
+from gaitcast.models.learning.contacts import POINTS, foot_contacts
 
 
 def test_standing_still_is_all_contact(rest_motion):
@@ -20,7 +20,7 @@ def test_lifted_moving_foot_is_not_in_contact(motion_factory):
 
 
 def test_real_run_has_flight_and_no_double_support(fixtures):
-    from gaitcast.models.bvh import read_bvh
+    from gaitcast.models.motion.bvh import read_bvh
 
     c = foot_contacts(read_bvh(fixtures / "bandai_run.bvh"))
     right = c.contacts["right_heel"] | c.contacts["right_toe"]

@@ -1,10 +1,10 @@
-"""Corpora, licences, subjects and behaviours of training takes (models/corpora.py)."""
+"""Corpora, licences, subjects and behaviours of training takes (models/motion/corpora.py)."""
 
 from __future__ import annotations
 
 import pytest
 
-from gaitcast.models.corpora import BANDAI, CMU, UNKNOWN, behaviour_of, corpus_of, frame_time_of, licence_of, subject_of
+from gaitcast.models.motion.corpora import BANDAI, CMU, UNKNOWN, behaviour_of, corpus_of, frame_time_of, licence_of, subject_of
 
 
 def test_a_take_belongs_to_the_corpus_its_folder_or_its_rig_names():

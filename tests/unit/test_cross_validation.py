@@ -1,11 +1,11 @@
-"""Cross-subject folds (models/cross_validation.py)."""
+"""Cross-subject folds (models/evaluation/cross_validation.py)."""
 
 from __future__ import annotations
 
 import pytest
 
 from gaitcast.errors import ConfigError, DataError
-from gaitcast.models.cross_validation import group_of, make_folds
+from gaitcast.models.evaluation.cross_validation import group_of, make_folds
 
 
 def test_folds_keep_each_person_whole_and_are_about_equal():

@@ -1,9 +1,8 @@
 import numpy as np
 import pytest
-
 from scipy.signal import sosfilt
 
-from gaitcast.models.decimate import Decimator, LowPass, decimate
+from gaitcast.models.sensor.decimate import Decimator, LowPass, decimate
 
 
 def test_known_signal_bin_means():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gaitcast.daemon.emulator import FIRMWARE_VERSION, HARDWARE_VERSION, EmulatedSensor, Settings
-from gaitcast.models.virtual_imu import GRAVITY
+from gaitcast.models.sensor.virtual_imu import GRAVITY
 from gaitcast.protocol import threespace as ts
 
 

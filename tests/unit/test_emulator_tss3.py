@@ -8,7 +8,7 @@ import pytest
 
 from gaitcast.daemon.emulator_tss3 import FIRMWARE_VERSION, EmulatedSensor3, axis_order_matrix
 from gaitcast.errors import ProtocolError
-from gaitcast.models.virtual_imu import GRAVITY
+from gaitcast.models.sensor.virtual_imu import GRAVITY
 from gaitcast.protocol import tss3
 
 NOW = 100.0

@@ -1,8 +1,8 @@
 import numpy as np
 
 from gaitcast.models import quat
-from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_features, pose_features
-from gaitcast.models.virtual_imu import GRAVITY, synthesize_imu
+from gaitcast.models.sensor.features import FRAME_RATE, ImuFeatureConfig, imu_features, pose_features
+from gaitcast.models.sensor.virtual_imu import GRAVITY, synthesize_imu
 
 Y = np.array([0.0, 1.0, 0.0])
 
@@ -49,8 +49,8 @@ def test_joint_angular_velocity_in_its_own_frame(motion_factory):
 
 
 def test_features_do_not_depend_on_where_the_take_faced(fixtures):
-    from gaitcast.models.bvh import read_bvh
-    from gaitcast.models.skeleton import Motion
+    from gaitcast.models.motion.bvh import read_bvh
+    from gaitcast.models.motion.skeleton import Motion
 
     m = read_bvh(fixtures / "bandai_run.bvh")
     turn = quat.from_axis_angle(Y, np.radians(73.0))
@@ -67,7 +67,7 @@ def test_features_do_not_depend_on_where_the_take_faced(fixtures):
 
 
 def test_flat_layout(fixtures):
-    from gaitcast.models.bvh import read_bvh
+    from gaitcast.models.motion.bvh import read_bvh
 
     m = read_bvh(fixtures / "bandai_run.bvh")
     j = m.skeleton.num_joints
@@ -75,7 +75,7 @@ def test_flat_layout(fixtures):
 
 
 def test_pose_features_resample_to_30hz(fixtures):
-    from gaitcast.models.bvh import read_bvh
+    from gaitcast.models.motion.bvh import read_bvh
 
     m = read_bvh(fixtures / "cmu31_walk_crlf.bvh")  # 120 Hz, 120 frames
     pf = pose_features(m)
@@ -83,7 +83,7 @@ def test_pose_features_resample_to_30hz(fixtures):
 
 
 def test_pose_and_imu_frame_counts_agree(fixtures):
-    from gaitcast.models.bvh import read_bvh
+    from gaitcast.models.motion.bvh import read_bvh
 
     for name in ("cmu31_walk_crlf.bvh", "bandai_run.bvh"):
         m = read_bvh(fixtures / name)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gaitcast.errors import ModelError
-from gaitcast.models.hmm import (
+from gaitcast.models.learning.hmm import (
     SCHEMA,
     HierarchicalModel,
     Transitions,
@@ -17,8 +17,8 @@ from gaitcast.models.hmm import (
     forward_step,
     transition_matrix,
 )
-from gaitcast.models import canonical
-from gaitcast.models.model_file import load_model, save_model
+from gaitcast.models.learning.model_file import load_model, save_model
+from gaitcast.models.motion import canonical
 
 
 def test_conditional_gaussian_matches_the_direct_formula():
@@ -53,8 +53,8 @@ def test_the_same_takes_give_the_same_model_wherever_they_live(fixtures, tmp_pat
     checkout put the bundled walk before or after the test fixtures)."""
     import shutil
 
-    from gaitcast.models.samples import resolve_bvh
-    from gaitcast.models.training import TrainConfig, train
+    from gaitcast.models.learning.training import TrainConfig, train
+    from gaitcast.models.motion.samples import resolve_bvh
 
     takes = {"walk.bvh": resolve_bvh("sample:walk"), "bandai_run.bvh": str(fixtures / "bandai_run.bvh")}
     models = []
@@ -166,7 +166,7 @@ def test_transitions_must_be_probabilities():
 
 def test_interpolated_pose_follows_the_mass(small_model):
     from gaitcast.models import quat
-    from gaitcast.models.training import interpolated_pose
+    from gaitcast.models.learning.training import interpolated_pose
 
     model, _ = small_model
     n_rot = model.meta["pose_features"]["rotations"]
@@ -192,6 +192,6 @@ def test_a_model_from_before_the_canonical_body_fails_naming_the_rebuild(small_m
     old.save(str(path))
     with pytest.raises(ModelError, match=r"before gaitcast's canonical body.*gaitcast train --bvh .* -o old\.gcm.*gaitcast info"):
         HierarchicalModel.load(str(path))
-    from gaitcast.models.cmd_info import describe
+    from gaitcast.models.learning.cmd_info import describe
 
     assert "before the canonical body" in describe(str(path))["body"]  # info still reads it

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from gaitcast.errors import DataError
-from gaitcast.models.imu_io import load_imu, save_imu
-from gaitcast.models.virtual_imu import NoiseModel, synthesize_imu
+from gaitcast.models.sensor.imu_io import load_imu, save_imu
+from gaitcast.models.sensor.virtual_imu import NoiseModel, synthesize_imu
 
 
 @pytest.mark.parametrize("suffix", [".npz", ".csv"])

@@ -6,11 +6,17 @@ import numpy as np
 import pytest
 
 from gaitcast.errors import JointMapError
-from gaitcast.models.bvh import read_bvh
-from gaitcast.models.joint_map import (
-    ALL_PARTS, OPTIONAL_PARTS, PARTS, PartRef, detect_joint_map, load_joint_map, scheme_names,
+from gaitcast.models.motion.bvh import read_bvh
+from gaitcast.models.motion.joint_map import (
+    ALL_PARTS,
+    OPTIONAL_PARTS,
+    PARTS,
+    PartRef,
+    detect_joint_map,
+    load_joint_map,
+    scheme_names,
 )
-from gaitcast.models.skeleton import Skeleton
+from gaitcast.models.motion.skeleton import Skeleton
 
 
 @pytest.mark.parametrize(
@@ -171,7 +177,7 @@ def test_rig_fixtures_carry_the_same_motion(fixtures):
 
 
 def test_canonical_table_matches_the_canonical_module():
-    canonical = pytest.importorskip("gaitcast.models.canonical")
+    canonical = pytest.importorskip("gaitcast.models.motion.canonical")
     assert scheme_names("canonical") == canonical.CANONICAL_PARTS
 
 
@@ -420,7 +426,7 @@ def test_the_detector_agrees_with_the_known_schemes_on_real_data(data_dir):
     """Without its table (names behind a namespace the tables do not know), each CMU
     skeleton maps to the same joints by names and topology (MotionBuilder's ``spine`` aside:
     its table says Spine, the first joint above the hips is LowerBack)."""
-    from gaitcast.models.joint_map import _detect_by_topology
+    from gaitcast.models.motion.joint_map import _detect_by_topology
 
     clips = [data_dir / "cmu" / "pfnn-60hz" / "07_01_60fps.bvh", data_dir / "cmu" / "bvh11-120hz" / "131_01.bvh",
              data_dir / "cmu" / "fairmotion-120hz" / "01_01.bvh"]

@@ -4,11 +4,57 @@ the seed is in each test's id, so a failure names it)."""
 import numpy as np
 import pytest
 
-from gaitcast.models import kernels, postprocess, quat
-from gaitcast.models.hmm import HierarchicalModel, Transitions, forward_plan, forward_step
-from gaitcast.models.skeleton import Skeleton
+from gaitcast.models import quat
+from gaitcast.models.learning.hmm import HierarchicalModel, Transitions, forward_plan, forward_step
+from gaitcast.models.motion.skeleton import Skeleton
+from gaitcast.models.runtime import kernels, postprocess
 
 SEEDS = [0, 1, 2, 3, 4]
+
+
+# --- numpy references of the kernels ---
+
+
+def update_reference(
+    pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, row: np.ndarray, log_det: np.ndarray, beam: float
+) -> tuple[np.ndarray, float, float, float]:
+    """:func:`kernels.update` in numpy: returns (alpha, log_scale, emin, zmean)."""
+    keep = (pred > beam * pred.max()) & (pred > 0)
+    z = (((y - templates.astype(np.float64)) * inv_sigma[row]) ** 2).sum(axis=1)
+    e = z + 2.0 * log_det[row]
+    emin = e[keep].min()
+    alpha = np.where(keep, pred * np.exp(-0.5 * (np.where(keep, e, emin) - emin)), 0.0)
+    c = alpha.sum()
+    alpha /= c
+    return alpha, float(np.log(c)), float(emin), float(np.sum(alpha[keep] * z[keep]))
+
+
+def summarise_reference(alpha: np.ndarray, segment_start: np.ndarray, segment_length: np.ndarray, segment_phase: np.ndarray, k: int, n_phases: int, power: float = 1.0, phase_only: bool = False) -> tuple[np.ndarray, ...]:
+    """:func:`kernels.summarise` in numpy: returns (segment_mass, segment_best, top,
+    weights, candidates, phase_posterior) for ``k <=`` the segments eligible
+    (with ``phase_only``, those of the most probable phase)."""
+    seg = np.repeat(np.arange(len(segment_start)), segment_length)
+    mass = np.bincount(seg, weights=alpha, minlength=len(segment_start))
+    best = np.array([s + int(np.argmax(alpha[s : s + n])) for s, n in zip(segment_start, segment_length)])
+    posterior = np.bincount(segment_phase, weights=mass, minlength=n_phases)
+    eligible = segment_phase == int(np.argmax(posterior)) if phase_only else np.ones(len(mass), dtype=bool)
+    order = np.argsort(-mass, kind="stable")
+    top = order[eligible[order]][:k]
+    w = mass[top] ** power
+    return mass, best, top, w / w.sum(), best[top], posterior
+
+
+def interpolate_reference(weights: np.ndarray, cand_x: np.ndarray, cand_y: np.ndarray, cand_q: np.ndarray, gain: np.ndarray, y: np.ndarray, regress: np.ndarray, n_rot: int) -> np.ndarray:
+    """:func:`kernels.interpolate` in numpy."""
+    est = cand_x.astype(np.float64).copy()
+    for k, q in enumerate(cand_q):
+        if q >= 0:
+            est[k] += np.where(regress, gain[q].astype(np.float64) @ (y - cand_y[k]), 0.0)
+    out = weights @ est
+    rot = out[:n_rot].reshape(-1, 4)
+    out[:n_rot] = (rot / np.linalg.norm(rot, axis=1, keepdims=True)).ravel()
+    return out
+
 
 
 def random_model(seed: int, d: int = 4, x_dim: int = 9) -> HierarchicalModel:
@@ -106,7 +152,7 @@ def test_update_equals_the_numpy_reference(seed, beam):
     log_det = np.log(sigma).sum(axis=1)
     alpha = np.empty(model.num_states)
     log_c, emin, zmean = kernels.update(pred, templates, y, 1.0 / sigma, row, log_det, beam, np.empty(model.num_states), alpha)
-    ref_alpha, ref_c, ref_emin, ref_zmean = kernels.update_reference(pred, templates, y, 1.0 / sigma, row, log_det, beam)
+    ref_alpha, ref_c, ref_emin, ref_zmean = update_reference(pred, templates, y, 1.0 / sigma, row, log_det, beam)
     np.testing.assert_allclose(alpha, ref_alpha, rtol=1e-9, atol=1e-15, err_msg=f"seed {seed}")
     assert (log_c, emin, zmean) == pytest.approx((ref_c, ref_emin, ref_zmean), rel=1e-9)
     assert alpha.sum() == pytest.approx(1.0)
@@ -127,7 +173,7 @@ def test_summarise_equals_the_numpy_reference(seed, power, phase_only):
     mass, best, top, w, cand, post = np.empty(g), np.empty(g, np.int64), np.empty(k, np.int64), np.empty(k), np.empty(k, np.int64), np.empty(p)
     i64 = lambda v: v.astype(np.int64)  # noqa: E731
     kernels.summarise(alpha, i64(a["segment_start"]), i64(a["segment_length"]), i64(a["segment_phase"]), mass, best, power, top, w, cand, post, phase_only)
-    ref = kernels.summarise_reference(alpha, a["segment_start"], a["segment_length"], a["segment_phase"], k, p, power, phase_only)
+    ref = summarise_reference(alpha, a["segment_start"], a["segment_length"], a["segment_phase"], k, p, power, phase_only)
     n = len(ref[2])  # with phase_only, the phase may have fewer than k segments
     for got, want in zip((mass, best, top[:n], w[:n], cand[:n], post), ref):
         np.testing.assert_allclose(got, want, rtol=1e-12, err_msg=f"seed {seed}")
@@ -207,7 +253,7 @@ def test_interpolate_equals_the_numpy_reference(seed):
     regress = rng.random(x_dim) < 0.5
     out = np.empty(x_dim)
     kernels.interpolate(w, cand_x, cand_y, cand_q, gain, y, regress, 12, out)
-    want = kernels.interpolate_reference(w, cand_x, cand_y, cand_q, gain, y, regress, 12)
+    want = interpolate_reference(w, cand_x, cand_y, cand_q, gain, y, regress, 12)
     np.testing.assert_allclose(out, want, rtol=1e-5, atol=1e-5, err_msg=f"seed {seed}")
     assert np.linalg.norm(out[:12].reshape(-1, 4), axis=1) == pytest.approx(np.ones(3))
     # Columns the mask leaves out are the plain weighted mean of the candidates.

@@ -43,7 +43,7 @@ def test_clients_and_protocol_import_without_numba_or_scipy():
 
 
 def test_bundled_sample_is_installed():
-    from gaitcast.models.samples import resolve_bvh, sample_names
+    from gaitcast.models.motion.samples import resolve_bvh, sample_names
 
     assert "walk" in sample_names()
     assert Path(resolve_bvh("sample:walk")).stat().st_size > 100_000
@@ -78,7 +78,7 @@ def test_python_children_start_through_python_command():
 
     offenders = []
     for package in ("gaitcast", "gaitcast.models", "gaitcast.daemon", "gaitcast.clients", "gaitcast.protocol"):
-        for path in Path(importlib.import_module(package).__file__).parent.glob("*.py"):
+        for path in Path(importlib.import_module(package).__file__).parent.rglob("*.py"):
             for n, line in enumerate(path.read_text().splitlines(), 1):
                 if "sys.executable" in line and not (path.name == "children.py" and '"-P"' in line):
                     offenders.append(f"{path.name}:{n}: {line.strip()}")

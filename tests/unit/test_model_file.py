@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from gaitcast.errors import ModelError
-from gaitcast.models.model_file import FORMAT_VERSION, load_model, save_model
+from gaitcast.models.learning.model_file import FORMAT_VERSION, load_model, save_model
 
 REQUIRED = {"means": ("<f4", 2), "parents": ("<i8", 1)}
 

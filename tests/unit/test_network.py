@@ -10,12 +10,12 @@ import pytest
 
 from gaitcast.errors import ModelError
 from gaitcast.models import quat
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.network import LAYERS, Network, OutputLayout, gru_step, head, rot6d_to_quat
-from gaitcast.models.network_training import NetworkConfig, build_functions, init_params, train_network
-from gaitcast.models.runtime import Reconstructor, RuntimeConfig, available_estimators
-from gaitcast.models.samples import resolve_bvh
-from gaitcast.models.training import TrainConfig, prepare_takes
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.learning.network_training import NetworkConfig, build_functions, init_params, train_network
+from gaitcast.models.learning.training import TrainConfig, prepare_takes
+from gaitcast.models.motion.samples import resolve_bvh
+from gaitcast.models.runtime.network import LAYERS, Network, OutputLayout, gru_step, head, rot6d_to_quat
+from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig, available_estimators
 
 
 def gru_reference(y: np.ndarray, h: np.ndarray, w_i, w_h, b_i, b_h) -> np.ndarray:
@@ -109,8 +109,7 @@ def test_the_losss_forward_kinematics_matches_the_skeletons():
     skeleton's own (quaternions), hips at the origin: the positions training
     compares are the truth's."""
     jax = pytest.importorskip("jax", reason="the train extra (JAX) is part of the test extra: pip install -e '.[test]'")
-    from gaitcast.models import canonical
-
+    from gaitcast.models.motion import canonical
     rng = np.random.default_rng(4)
     offsets = rng.normal(size=(21, 3)) * 0.2
     q = quat.normalize(rng.normal(size=(5, 21, 4)))

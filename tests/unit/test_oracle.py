@@ -1,13 +1,13 @@
-"""The oracle lookups (gaitcast.models.oracle) on the fixture takes."""
+"""The oracle lookups (gaitcast.models.evaluation.oracle) on the fixture takes."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gaitcast.models import evaluation as ev
-from gaitcast.models.oracle import KNOWLEDGE, heading_free_positions, lookup_errors, oracle_lookups, trajectory_keys
-from gaitcast.models.samples import resolve_bvh
+from gaitcast.models.evaluation import scoring as ev
+from gaitcast.models.evaluation.oracle import KNOWLEDGE, heading_free_positions, lookup_errors, oracle_lookups, trajectory_keys
+from gaitcast.models.motion.samples import resolve_bvh
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +87,7 @@ def test_the_benchmark_script_reports_every_oracle(small_model, fixtures, projec
 
 def test_a_wider_search_gives_the_same_blend_as_its_own():
     """The baselines' grid reuses one 16-nearest search for every K."""
-    from gaitcast.models.evaluation import TakeData, WindowIndex, knn_features
+    from gaitcast.models.evaluation.scoring import TakeData, WindowIndex, knn_features
 
     rng = np.random.default_rng(3)
     take = lambda n: TakeData("t", "l", rng.normal(size=(n, 9)), np.zeros(n), rng.normal(size=(n, 12)), None, None, None, None, np.zeros(n))  # noqa: E731

@@ -7,11 +7,11 @@ import pytest
 
 from gaitcast.daemon.pipeline import Pipeline
 from gaitcast.daemon.sensor import ImuSample
-from gaitcast.models.bvh import read_bvh
-from gaitcast.models.features import imu_features
-from gaitcast.models.samples import resolve_bvh
-from gaitcast.models.training import TrainConfig
-from gaitcast.models.virtual_imu import synthesize_imu
+from gaitcast.models.learning.training import TrainConfig
+from gaitcast.models.motion.bvh import read_bvh
+from gaitcast.models.motion.samples import resolve_bvh
+from gaitcast.models.sensor.features import imu_features
+from gaitcast.models.sensor.virtual_imu import synthesize_imu
 from gaitcast.protocol.wire import FLAG_NO_SAMPLES, FLAG_RESET
 
 

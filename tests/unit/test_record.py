@@ -2,7 +2,6 @@
 (gap filling, session and skeleton changes, limits), the crash-safe .partial file
 and its recovery, and the option checks."""
 
-import argparse
 import os
 from array import array
 
@@ -14,7 +13,7 @@ from gaitcast.clients import cmd_record
 from gaitcast.clients.cmd_record import PartialFile, Recorder, build_parser, recover
 from gaitcast.clients.subscriber import PoseFrame, Skeleton
 from gaitcast.errors import ConfigError, DataError
-from gaitcast.models.bvh import parse_bvh, read_bvh
+from gaitcast.models.motion.bvh import parse_bvh, read_bvh
 
 JOINTS = ["joint_Root", "Hips", "Spine", "Leg", "Foot"]
 PARENTS = [-1, 0, 1, 1, 3]

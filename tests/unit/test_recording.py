@@ -11,7 +11,15 @@ import pytest
 from gaitcast.daemon import recording as rec_mod
 from gaitcast.daemon.config import load_config
 from gaitcast.daemon.recording import (
-    MAGIC, RECORD_SIZE, Flush, ReAnchor, RecordingError, RecordingReader, RecordingWriter, encode_header, make_header,
+    MAGIC,
+    RECORD_SIZE,
+    Flush,
+    ReAnchor,
+    RecordingError,
+    RecordingReader,
+    RecordingWriter,
+    encode_header,
+    make_header,
 )
 from gaitcast.daemon.sensor import ImuSample, SensorInfo
 from gaitcast.daemon.service import Daemon
@@ -369,7 +377,7 @@ def test_a_replay_runs_with_the_settings_the_recording_was_made_with(caplog):
     import dataclasses
 
     from gaitcast.daemon.cmd_replay import recorded_runtime
-    from gaitcast.models.runtime import RuntimeConfig
+    from gaitcast.models.runtime.reconstructor import RuntimeConfig
 
     today = dataclasses.asdict(RuntimeConfig())
     assert recorded_runtime(today) == RuntimeConfig()

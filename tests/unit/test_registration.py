@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from gaitcast.models import quat
-from gaitcast.models.registration import dtw, heading_free_positions, register, warp_onto
+from gaitcast.models.learning.registration import dtw, heading_free_positions, register, warp_onto
 
 
 def test_identical_sequences_align_on_the_diagonal_at_no_cost():
@@ -60,7 +60,7 @@ def test_heading_free_positions_remove_translation_and_heading():
 
 
 def test_training_aligns_quaternion_hemispheres_before_averaging():
-    from gaitcast.models.training import Take, _align, rotation_reference
+    from gaitcast.models.learning.training import Take, _align, rotation_reference
 
     # A joint held near 180 degrees: w >= 0 features flip sign between frames.
     angles = np.radians(np.array([178.0, 182.0, 179.0, 181.0]))

@@ -1,4 +1,4 @@
-"""Retargeting any rig onto the canonical body (models/retarget.py, models/canonical.py)."""
+"""Retargeting any rig onto the canonical body (models/motion/retarget.py, models/motion/canonical.py)."""
 
 from __future__ import annotations
 
@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gaitcast.models import canonical, quat
-from gaitcast.models.bvh import read_bvh
-from gaitcast.models.joint_map import detect_joint_map
-from gaitcast.models.retarget import load_take, retarget
-from gaitcast.models.samples import resolve_bvh
+from gaitcast.models import quat
+from gaitcast.models.motion import canonical
+from gaitcast.models.motion.bvh import read_bvh
+from gaitcast.models.motion.joint_map import detect_joint_map
+from gaitcast.models.motion.retarget import load_take, retarget
+from gaitcast.models.motion.samples import resolve_bvh
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 
@@ -106,7 +107,7 @@ def test_humanoid_names_map_to_unity_and_unreal():
 def test_synth_imu_runs_unchanged_on_other_rigs(rig, capsys):
     """``gaitcast synth-imu --bvh`` on a Character Creator, Mixamo, Unreal, Rokoko or
     Xsens rig: the same walk's shin IMU as on the canonical rig it was made from."""
-    from gaitcast.models.cmd_synth_imu import main as synth
+    from gaitcast.models.sensor.cmd_synth_imu import main as synth
 
     def features(name: str) -> tuple[str, np.ndarray]:
         assert synth(["--bvh", str(FIXTURES / "rigs" / name), "--json"]) == 0

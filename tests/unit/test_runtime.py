@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from gaitcast.cli import main as cli
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.runtime import Reconstructor, RuntimeConfig, phase_spread
-from gaitcast.models.samples import resolve_bvh, resolve_model
-from gaitcast.models.training import TrainConfig, prepare_take
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.learning.training import TrainConfig, prepare_take
+from gaitcast.models.motion.samples import resolve_bvh, resolve_model
+from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig, phase_spread
 
 
 @pytest.fixture(scope="module")
@@ -243,7 +243,7 @@ def test_evaluate_refuses_a_bad_label_and_a_missing_file(capsys):
 def test_heading_filter_removes_the_drift_of_biased_yaw_deltas():
     """A body turning at 0.5 rad/s, its predicted yaw deltas 10 % too small; the
     sensor's yaw says the truth (plus an unknown offset the filter learns)."""
-    from gaitcast.models.runtime import HeadingFilter
+    from gaitcast.models.runtime.reconstructor import HeadingFilter
 
     truth = 0.5 / 30 * np.arange(600)
     sensor = truth + 1.234  # the sensor's world has another zero
@@ -273,7 +273,7 @@ def test_a_tiled_model_is_consistent_and_behaves_like_the_original(small_model, 
 def test_chi2_survival_matches_scipy(dof):
     from scipy.stats import chi2
 
-    from gaitcast.models.runtime import chi2_survival
+    from gaitcast.models.runtime.reconstructor import chi2_survival
 
     x = np.linspace(0.0, 40.0 * dof, 2001)
     assert np.abs(chi2_survival(x, dof) - chi2.sf(x, dof)).max() < 1e-12
@@ -331,7 +331,7 @@ def test_the_default_models_hmm_names_the_demo_walks_phases(default_model, walk_
 
 def test_settings_that_would_do_nothing_or_the_wrong_thing_are_refused():
     from gaitcast.errors import ConfigError
-    from gaitcast.models.cmd_evaluate import parse_variant
+    from gaitcast.models.evaluation.cmd_evaluate import parse_variant
 
     with pytest.raises(ValueError, match="online variant only"):
         RuntimeConfig(reactive=True, variant="window")

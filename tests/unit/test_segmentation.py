@@ -4,9 +4,9 @@ import sys
 
 import numpy as np
 
-from gaitcast.models import segmentation as sg
-from gaitcast.models.bvh import read_bvh
-from gaitcast.models.samples import resolve_bvh
+from gaitcast.models.learning import segmentation as sg
+from gaitcast.models.motion.bvh import read_bvh
+from gaitcast.models.motion.samples import resolve_bvh
 
 
 def test_bundled_walk_yields_every_phase_in_order():
@@ -98,7 +98,7 @@ def test_a_floor_that_is_not_flat_keeps_every_step():
     still found; with one level for the whole take (models before it) steps are lost."""
     from dataclasses import replace
 
-    from gaitcast.models.contacts import ContactThresholds
+    from gaitcast.models.learning.contacts import ContactThresholds
 
     walk = read_bvh(resolve_bvh("sample:walk"))
     translations = walk.translations.copy()

@@ -1,7 +1,7 @@
 import numpy as np
 
 from gaitcast.models import quat
-from gaitcast.models.skeleton import Motion, Skeleton
+from gaitcast.models.motion.skeleton import Motion, Skeleton
 
 
 def two_joint_chain() -> Skeleton:

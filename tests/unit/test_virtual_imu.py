@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from gaitcast.models import quat
-from gaitcast.models.virtual_imu import GRAVITY, NoiseModel, SensorPlacement, synthesize_imu
+from gaitcast.models.sensor.virtual_imu import GRAVITY, NoiseModel, SensorPlacement, synthesize_imu
 
 Y = np.array([0.0, 1.0, 0.0])
 
@@ -49,7 +49,7 @@ def test_tilted_spin_is_measured_in_the_sensor_frame(motion_factory):
 
 
 def test_mount_is_the_same_for_every_take_of_a_skeleton(fixtures):
-    from gaitcast.models.bvh import read_bvh
+    from gaitcast.models.motion.bvh import read_bvh
 
     m = read_bvh(fixtures / "bandai_run.bvh")
     a = np.array(synthesize_imu(m).meta["segment_mount"])
@@ -60,8 +60,8 @@ def test_mount_is_the_same_for_every_take_of_a_skeleton(fixtures):
 
 def test_sensor_axes_are_anatomical_on_real_takes(fixtures):
     # +Z anterior (along the walking direction) and +X to the left, while +Y is up the shin.
-    from gaitcast.models.bvh import read_bvh
-    from gaitcast.models.features import pose_features
+    from gaitcast.models.motion.bvh import read_bvh
+    from gaitcast.models.sensor.features import pose_features
 
     for name in ("bandai_run.bvh", "cmu31_walk_crlf.bvh", "cmu_daz_walk.bvh"):
         m = read_bvh(fixtures / name, frame_time=1 / 60 if "daz" in name else None)
@@ -113,7 +113,7 @@ def test_noise_is_seeded_and_misalignment_has_the_stated_angle(rest_motion):
 
 
 def test_noise_in_30hz_features_does_not_depend_on_the_native_rate(rest_motion):
-    from gaitcast.models.features import imu_features
+    from gaitcast.models.sensor.features import imu_features
 
     spread = []
     for rate in (100.0, 1000.0):
@@ -136,7 +136,7 @@ def test_unknown_noise_level():
 
 
 def test_real_walk_looks_like_gait(fixtures):
-    from gaitcast.models.bvh import read_bvh
+    from gaitcast.models.motion.bvh import read_bvh
 
     s = synthesize_imu(read_bvh(fixtures / "bandai_run.bvh"))
     # Running: the shin swings (large mediolateral rate) and impacts exceed 2 g.
@@ -150,10 +150,10 @@ def test_the_realistic_sensor_carries_an_ahrs_a_strap_and_biases():
     equal to it; the strap and the biases move from take to take, seeded."""
     import dataclasses
 
-    from gaitcast.models import canonical
-    from gaitcast.models.retarget import load_take
-    from gaitcast.models.samples import resolve_bvh
-    from gaitcast.models.virtual_imu import NoiseModel, synthesize_imu
+    from gaitcast.models.motion import canonical
+    from gaitcast.models.motion.retarget import load_take
+    from gaitcast.models.motion.samples import resolve_bvh
+    from gaitcast.models.sensor.virtual_imu import NoiseModel, synthesize_imu
 
     motion = load_take(resolve_bvh("sample:walk")).motion
     jm = canonical.joint_map(motion.skeleton)

@@ -11,7 +11,8 @@ from pythonosc.osc_bundle import OscBundle
 
 from gaitcast.clients.cmd_vmc import routes
 from gaitcast.errors import ConfigError, DataError
-from gaitcast.models import canonical, quat
+from gaitcast.models import quat
+from gaitcast.models.motion import canonical
 from gaitcast.protocol.vmc import VmcEncoder, VmcSender, parse_target, to_unity_position, to_unity_rotation
 
 OFFSETS = np.array([[0.0, 0.9, 0.0]] + [[0.01 * j, -0.1, 0.02] for j in range(1, len(canonical.JOINTS))])

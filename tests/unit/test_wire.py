@@ -38,8 +38,7 @@ def test_v1_fixtures_decode_with_their_content(v1):
 
 
 def test_a_canonical_meta_names_its_humanoid_bones_and_an_older_one_none(v1):
-    from gaitcast.models import canonical
-
+    from gaitcast.models.motion import canonical
     skeleton = Skeleton.from_meta(wire.decode(v1["meta_canonical"]))
     assert skeleton.joints == list(canonical.JOINTS) == skeleton.humanoid and skeleton.joints[skeleton.root] == "hips"
     assert abs(skeleton.offsets[0][0]) < 1e-9 and 0.7 < skeleton.offsets[0][1] < 1.1  # the root's rest: over the origin

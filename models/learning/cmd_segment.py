@@ -17,13 +17,13 @@ import json
 import os
 import sys
 
-from gaitcast.errors import ConfigError
 from gaitcast.argtypes import floor_window, positive_float
-from gaitcast.models.contacts import ContactThresholds
-from gaitcast.models.samples import expand_bvh
-from gaitcast.models.segmentation import SegmentationConfig, segment_motion
+from gaitcast.errors import ConfigError
+from gaitcast.models.learning.contacts import ContactThresholds
+from gaitcast.models.learning.segmentation import SegmentationConfig, segment_motion
+from gaitcast.models.motion.retarget import load_take
+from gaitcast.models.motion.samples import expand_bvh
 from gaitcast.models.progress import progress
-from gaitcast.models.retarget import load_take
 
 
 def build_parser() -> argparse.ArgumentParser:

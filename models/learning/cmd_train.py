@@ -24,12 +24,12 @@ from dataclasses import replace
 
 from gaitcast.argtypes import floor_window, segment_frames
 from gaitcast.errors import ConfigError
-from gaitcast.models.contacts import ContactThresholds
-from gaitcast.models.corpora import CORPORA
-from gaitcast.models.network_training import NetworkConfig, network_config
-from gaitcast.models.samples import expand_bvh
-from gaitcast.models.training import ANTI_ALIAS_HZ, TrainConfig, train
-from gaitcast.models.virtual_imu import NoiseModel
+from gaitcast.models.learning.contacts import ContactThresholds
+from gaitcast.models.learning.network_training import NetworkConfig, network_config
+from gaitcast.models.learning.training import ANTI_ALIAS_HZ, TrainConfig, train
+from gaitcast.models.motion.corpora import CORPORA
+from gaitcast.models.motion.samples import expand_bvh
+from gaitcast.models.sensor.virtual_imu import NoiseModel
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,10 +15,10 @@ import json
 import sys
 from collections import Counter
 
-from gaitcast.models import canonical
-from gaitcast.models.model_file import load_model
-from gaitcast.models.network import estimators_of
-from gaitcast.models.samples import resolve_model
+from gaitcast.models.learning.model_file import load_model
+from gaitcast.models.motion import canonical
+from gaitcast.models.motion.samples import resolve_model
+from gaitcast.models.runtime.network import estimators_of
 
 
 def build_parser() -> argparse.ArgumentParser:

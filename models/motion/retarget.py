@@ -1,7 +1,7 @@
-"""Any rig -> the canonical humanoid (:mod:`gaitcast.models.canonical`).
+"""Any rig -> the canonical humanoid (:mod:`gaitcast.models.motion.canonical`).
 
 Each canonical joint is *anchored* on the source: the source joint its body part
-maps to (:mod:`gaitcast.models.joint_map`), that joint's end site (a rig without
+maps to (:mod:`gaitcast.models.motion.joint_map`), that joint's end site (a rig without
 toe joints), or, for an optional part the rig lacks (chest, neck, clavicles), a
 point on the line between its neighbours. The retarget then makes the canonical
 body go through the anchors:
@@ -41,11 +41,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from gaitcast.errors import DataError
-from gaitcast.models import canonical, quat
-from gaitcast.models.bvh import read_bvh
-from gaitcast.models.corpora import frame_time_of
-from gaitcast.models.joint_map import JointMap, detect_joint_map, load_joint_map
-from gaitcast.models.skeleton import Motion
+from gaitcast.models import quat
+from gaitcast.models.motion import canonical
+from gaitcast.models.motion.bvh import read_bvh
+from gaitcast.models.motion.corpora import frame_time_of
+from gaitcast.models.motion.joint_map import JointMap, detect_joint_map, load_joint_map
+from gaitcast.models.motion.skeleton import Motion
 
 _SPINE_CHAIN = ("spine", "chest", "neck", "head")
 _Terms = tuple[tuple[float, int, tuple[float, float, float]], ...]
@@ -221,9 +222,9 @@ def load_take(path: str | os.PathLike, *, frame_time: float | None = None, units
     path : path
     frame_time : float, optional
         Seconds per frame, overriding the header (and the known wrong headers of
-        :data:`gaitcast.models.corpora.FRAME_TIMES`).
+        :data:`gaitcast.models.motion.corpora.FRAME_TIMES`).
     units : str or float
-        As :func:`gaitcast.models.bvh.read_bvh`.
+        As :func:`gaitcast.models.motion.bvh.read_bvh`.
     joint_map : path, optional
         A joint-map file (JSON or TOML) instead of detection.
     """

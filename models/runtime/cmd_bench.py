@@ -39,10 +39,10 @@ import numpy as np
 
 from gaitcast.children import python_command
 from gaitcast.errors import DataError
-from gaitcast.models.hmm import HierarchicalModel
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.motion.samples import BUNDLED_MODELS, resolve_bvh, resolve_model
 from gaitcast.models.progress import progress
-from gaitcast.models.runtime import Reconstructor, RuntimeConfig, available_estimators
-from gaitcast.models.samples import BUNDLED_MODELS, resolve_bvh, resolve_model
+from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig, available_estimators
 
 # frames -> (motion set, seconds) from method.md section 9, Table 2 (i7-6700).
 PAPER = {500: ("W", 0.025), 1000: ("W", 0.039), 2000: ("W", 0.073), 4000: ("W", 0.124), 5000: ("W-R", 0.292), 10000: ("W-R-J-H", 0.758)}
@@ -53,8 +53,8 @@ _PATTERNS = {"W": ("_walk_",), "W-R": ("_walk_", "_run_"), "W-R-J-H": ("_walk_",
 _WARMUP_CHILD = """
 import sys, time
 t = time.perf_counter()
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.runtime import Reconstructor
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.runtime.reconstructor import Reconstructor
 Reconstructor(HierarchicalModel.load(sys.argv[1])).warm_up()
 print(time.perf_counter() - t)
 """
@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def small_model(files: list[str], frames: int, base: HierarchicalModel) -> HierarchicalModel:
     """A model trained on the first takes of ``files`` adding up to ``frames``."""
-    from gaitcast.models.training import TrainConfig, build_model, prepare_take
+    from gaitcast.models.learning.training import TrainConfig, build_model, prepare_take
 
     takes, total = [], 0
     per_file = max(60, frames // max(1, len(files)))
@@ -126,7 +126,7 @@ def bundled_rows(y: np.ndarray, default: HierarchicalModel) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from gaitcast.models.training import TrainConfig, prepare_take
+    from gaitcast.models.learning.training import TrainConfig, prepare_take
 
     default_path = resolve_model("default")
     base = HierarchicalModel.load(default_path)

@@ -11,7 +11,7 @@ rad/s, ``quat`` (N, 4) w-first sensor -> world orientation, all float64, and
 ``t,accel_x,accel_y,accel_z,gyro_x,gyro_y,gyro_z,quat_w,quat_x,quat_y,quat_z``,
 then one sample per line in the same units.
 
-Axes are the sensor's (see :mod:`gaitcast.models.virtual_imu`).
+Axes are the sensor's (see :mod:`gaitcast.models.sensor.virtual_imu`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import os
 import numpy as np
 
 from gaitcast.errors import DataError
-from gaitcast.models.virtual_imu import ImuStream
+from gaitcast.models.sensor.virtual_imu import ImuStream
 
 FORMAT_VERSION = 1
 CSV_COLUMNS = ["t", "accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z", "quat_w", "quat_x", "quat_y", "quat_z"]

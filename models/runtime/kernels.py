@@ -2,12 +2,12 @@
 
 Hand-written because they are the hot path: one call per 30 Hz frame over every
 state of the model. They see only flat contiguous arrays and write into buffers
-the caller allocated once (:class:`gaitcast.models.runtime.Reconstructor`); none
-allocates. Each has a pure-numpy reference in :mod:`gaitcast.models.hmm` or below
-(``*_reference``) that the tests compare it with on random models.
+the caller allocated once (:class:`gaitcast.models.runtime.reconstructor.Reconstructor`); none
+allocates. Each has a pure-numpy reference (:func:`gaitcast.models.learning.hmm.forward_step`,
+the others in ``tests/unit/test_kernels.py``) that the tests compare it with on random models.
 
 - :func:`predict`: the transitions applied to the filtered mass, ``A^T alpha``, in
-  O(S) (the rules of :func:`gaitcast.models.hmm.forward_step`, take continuity
+  O(S) (the rules of :func:`gaitcast.models.learning.hmm.forward_step`, take continuity
   included), plus the recovery floor: a share ``floor`` of the mass (in all)
   spread evenly over the segment starts, so a filter that lost track can always
   re-enter.
@@ -507,47 +507,3 @@ def push(history: np.ndarray, y: np.ndarray) -> None:
     for r in range(history.shape[0] - 1):
         history[r] = history[r + 1]
     history[history.shape[0] - 1] = y
-
-
-# --- numpy references (tests compare the kernels with these) ---
-
-
-def update_reference(
-    pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, row: np.ndarray, log_det: np.ndarray, beam: float
-) -> tuple[np.ndarray, float, float, float]:
-    """:func:`update` in numpy: returns (alpha, log_scale, emin, zmean)."""
-    keep = (pred > beam * pred.max()) & (pred > 0)
-    z = (((y - templates.astype(np.float64)) * inv_sigma[row]) ** 2).sum(axis=1)
-    e = z + 2.0 * log_det[row]
-    emin = e[keep].min()
-    alpha = np.where(keep, pred * np.exp(-0.5 * (np.where(keep, e, emin) - emin)), 0.0)
-    c = alpha.sum()
-    alpha /= c
-    return alpha, float(np.log(c)), float(emin), float(np.sum(alpha[keep] * z[keep]))
-
-
-def summarise_reference(alpha: np.ndarray, segment_start: np.ndarray, segment_length: np.ndarray, segment_phase: np.ndarray, k: int, n_phases: int, power: float = 1.0, phase_only: bool = False) -> tuple[np.ndarray, ...]:
-    """:func:`summarise` in numpy: returns (segment_mass, segment_best, top,
-    weights, candidates, phase_posterior) for ``k <=`` the segments eligible
-    (with ``phase_only``, those of the most probable phase)."""
-    seg = np.repeat(np.arange(len(segment_start)), segment_length)
-    mass = np.bincount(seg, weights=alpha, minlength=len(segment_start))
-    best = np.array([s + int(np.argmax(alpha[s : s + n])) for s, n in zip(segment_start, segment_length)])
-    posterior = np.bincount(segment_phase, weights=mass, minlength=n_phases)
-    eligible = segment_phase == int(np.argmax(posterior)) if phase_only else np.ones(len(mass), dtype=bool)
-    order = np.argsort(-mass, kind="stable")
-    top = order[eligible[order]][:k]
-    w = mass[top] ** power
-    return mass, best, top, w / w.sum(), best[top], posterior
-
-
-def interpolate_reference(weights: np.ndarray, cand_x: np.ndarray, cand_y: np.ndarray, cand_q: np.ndarray, gain: np.ndarray, y: np.ndarray, regress: np.ndarray, n_rot: int) -> np.ndarray:
-    """:func:`interpolate` in numpy."""
-    est = cand_x.astype(np.float64).copy()
-    for k, q in enumerate(cand_q):
-        if q >= 0:
-            est[k] += np.where(regress, gain[q].astype(np.float64) @ (y - cand_y[k]), 0.0)
-    out = weights @ est
-    rot = out[:n_rot].reshape(-1, 4)
-    out[:n_rot] = (rot / np.linalg.norm(rot, axis=1, keepdims=True)).ravel()
-    return out

@@ -2,7 +2,7 @@
 
 For every take: the shin IMU is synthesised exactly as the emulator would stream
 it (the model's sensor placement, the native rate, the chosen noise level and
-misalignment, decimation to 30 Hz), the :class:`~gaitcast.models.runtime.Reconstructor`
+misalignment, decimation to 30 Hz), the :class:`~gaitcast.models.runtime.reconstructor.Reconstructor`
 runs frame by frame, and its output is scored against the take's own poses. The
 model's own estimator is the report's ``overall``; every estimator the model has
 and each runtime setting asked for (``EvalConfig.variants``) is scored beside it on
@@ -52,16 +52,17 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from gaitcast.errors import DataError, ModelError
-from gaitcast.models import canonical, quat
-from gaitcast.models.features import FRAME_RATE
-from gaitcast.models.hmm import HierarchicalModel
+from gaitcast.models import quat
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.learning.segmentation import PHASES
+from gaitcast.models.learning.training import TrainConfig, file_sha256, take_signals
+from gaitcast.models.motion import canonical
+from gaitcast.models.motion.retarget import load_take
+from gaitcast.models.motion.skeleton import Skeleton
 from gaitcast.models.progress import progress
-from gaitcast.models.retarget import load_take
-from gaitcast.models.runtime import PoseColumns, Reconstructor, RootMotion, RuntimeConfig, available_estimators, phase_names, resolve_estimator
-from gaitcast.models.segmentation import PHASES
-from gaitcast.models.skeleton import Skeleton
-from gaitcast.models.training import TrainConfig, file_sha256, take_signals
-from gaitcast.models.virtual_imu import NoiseModel
+from gaitcast.models.runtime.reconstructor import PoseColumns, Reconstructor, RootMotion, RuntimeConfig, available_estimators, phase_names, resolve_estimator
+from gaitcast.models.sensor.features import FRAME_RATE
+from gaitcast.models.sensor.virtual_imu import NoiseModel
 
 DEFAULT_LABEL = r"^(.*?)_?\d*$"
 """The file name (without extension) up to a trailing number."""

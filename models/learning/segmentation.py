@@ -2,7 +2,7 @@
 
 Events are detected at 120 Hz (the motion upsampled: at 30 Hz several gait events
 share a frame), segments are reported in 30 Hz frames. Per sample: heel and toe
-contact of each foot (:mod:`gaitcast.models.contacts`) and the crossing states
+contact of each foot (:mod:`gaitcast.models.learning.contacts`) and the crossing states
 LCE / RCE (the left / right ankle is ahead of the other along the heading). Cycles
 run from one right heel strike to the next and are classified by what the feet do:
 
@@ -44,10 +44,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gaitcast.models.contacts import ContactThresholds, foot_contacts
-from gaitcast.models.features import FRAME_RATE, body_heading
-from gaitcast.models.joint_map import JointMap, detect_joint_map
-from gaitcast.models.skeleton import Motion
+from gaitcast.models.learning.contacts import ContactThresholds, foot_contacts
+from gaitcast.models.motion.joint_map import JointMap, detect_joint_map
+from gaitcast.models.motion.skeleton import Motion
+from gaitcast.models.sensor.features import FRAME_RATE, body_heading
 
 WALK_PHASES = ("IC-LR", "LR-MST", "MST-TST", "TST-PSW", "PSW-ISW", "ISW-MSW", "MSW-TSW", "TSW-IC")
 RUN_PHASES = ("R-stance-1", "R-stance-2", "flight-1", "L-stance-1", "L-stance-2", "flight-2")

@@ -34,8 +34,8 @@ from __future__ import annotations
 import numpy as np
 
 from gaitcast.models import quat
-from gaitcast.models.evaluation import TakeData, nearest_rows
-from gaitcast.models.hmm import HierarchicalModel
+from gaitcast.models.evaluation.scoring import TakeData, nearest_rows
+from gaitcast.models.learning.hmm import HierarchicalModel
 
 KNOWLEDGE = ("body", "legs", "right_shin")
 WINDOWS = ((0,), (0, 3, 6), (0, 2, 4, 6, 8, 10, 12, 14))

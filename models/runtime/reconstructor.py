@@ -42,10 +42,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from gaitcast.errors import ModelError
-from gaitcast.models import kernels, postprocess
-from gaitcast.models.features import FRAME_RATE
-from gaitcast.models.hmm import HierarchicalModel, forward_plan
-from gaitcast.models.network import Network, estimators_of, has_network
+from gaitcast.models.learning.hmm import HierarchicalModel, forward_plan
+from gaitcast.models.runtime import kernels, postprocess
+from gaitcast.models.runtime.network import Network, estimators_of, has_network
+from gaitcast.models.sensor.features import FRAME_RATE
 
 VARIANTS = ("online", "window")
 REGRESSION_JOINTS = ("legs", "all")
@@ -335,7 +335,7 @@ class RuntimeConfig:
         templates stop matching (their spread in training is about one degree).
     take_continuity : float
         Share of a segment's next-phase mass that stays with the next phase's
-        segments of its own training take (:func:`gaitcast.models.hmm.forward_plan`);
+        segments of its own training take (:func:`gaitcast.models.learning.hmm.forward_plan`);
         the rest goes to every segment of the next phase, the paper's rule (0).
         The belief then remembers whose gait it is following across strides,
         not only the phase.
@@ -347,12 +347,12 @@ class RuntimeConfig:
         Close the paper's reactive loop (method.md section 7): the interpolated
         model of the K candidates (Eq. 10-12, ``Sigma = sum w_k^2 Sigma_k``), one
         frame ahead, is the emission of their next states in the next forward
-        step (:func:`gaitcast.models.kernels.reinterpolate`); the ``online``
+        step (:func:`gaitcast.models.runtime.kernels.reinterpolate`); the ``online``
         variant only.
     estimator : {"auto", "hmm", "learned"}
         What turns IMU features into pose features: the HMM (the forward pass and
         the interpolation of its K best segments) or the learned estimator
-        (:mod:`gaitcast.models.network`) the model file may carry; ``auto``, the
+        (:mod:`gaitcast.models.runtime.network`) the model file may carry; ``auto``, the
         learned one when the model has it. The settings above that name the
         forward pass, the segments or the regression apply to the HMM only.
 
@@ -634,10 +634,10 @@ class Reconstructor:
         Parameters
         ----------
         y : ndarray, shape (D,)
-            The frame's IMU features (:func:`gaitcast.models.features.imu_frame_features`).
+            The frame's IMU features (:func:`gaitcast.models.sensor.features.imu_frame_features`).
             Non-finite values (a dropout) are treated as a frame that says nothing.
         sensor_yaw : float, optional
-            The sensor's yaw this frame (:func:`gaitcast.models.features.sensor_yaw`),
+            The sensor's yaw this frame (:func:`gaitcast.models.sensor.features.sensor_yaw`),
             radians: keeps the heading from drifting (NaN: integrate only).
         """
         cfg = self.config

@@ -26,8 +26,8 @@ import numpy as np
 
 from gaitcast.errors import BVHError, JointMapError
 from gaitcast.models import quat
-from gaitcast.models.joint_map import detect_joint_map
-from gaitcast.models.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton
+from gaitcast.models.motion.joint_map import detect_joint_map
+from gaitcast.models.motion.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton
 
 log = logging.getLogger(__name__)
 

@@ -6,7 +6,7 @@ frame's pose: every canonical joint's rotation in the continuous 6-D
 representation (Zhou et al. 2019: the first two columns of the rotation matrix,
 made orthonormal), the root motion (delta, yaw rate, height), the foot contacts,
 the sensor's yaw relative to the heading, a confidence, and the gait phase.
-Training (:mod:`gaitcast.models.network_training`, JAX) writes the weights into
+Training (:mod:`gaitcast.models.learning.network_training`, JAX) writes the weights into
 the model file under ``net_*``; this module needs only numpy and numba.
 
 GRU (the cuDNN/PyTorch convention, gates ordered r, z, n)::

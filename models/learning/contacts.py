@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import percentile_filter
 
-from gaitcast.models.joint_map import JointMap, detect_joint_map
-from gaitcast.models.skeleton import Motion
+from gaitcast.models.motion.joint_map import JointMap, detect_joint_map
+from gaitcast.models.motion.skeleton import Motion
 
 POINTS = ("left_heel", "left_toe", "right_heel", "right_toe")
 _PARTS = {"left_heel": "left_foot", "left_toe": "left_toes", "right_heel": "right_foot", "right_toe": "right_toes"}

@@ -16,14 +16,14 @@ import numpy as np
 
 from gaitcast.argtypes import positive_float
 from gaitcast.errors import ConfigError
-from gaitcast.models import canonical
-from gaitcast.models.bvh import UNIT_SCALES
-from gaitcast.models.contacts import foot_contacts
-from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, imu_features
-from gaitcast.models.imu_io import save_imu
-from gaitcast.models.retarget import load_take
-from gaitcast.models.samples import resolve_bvh
-from gaitcast.models.virtual_imu import NoiseModel, SensorPlacement, synthesize_imu
+from gaitcast.models.learning.contacts import foot_contacts
+from gaitcast.models.motion import canonical
+from gaitcast.models.motion.bvh import UNIT_SCALES
+from gaitcast.models.motion.retarget import load_take
+from gaitcast.models.motion.samples import resolve_bvh
+from gaitcast.models.sensor.features import FRAME_RATE, ImuFeatureConfig, imu_features
+from gaitcast.models.sensor.imu_io import save_imu
+from gaitcast.models.sensor.virtual_imu import NoiseModel, SensorPlacement, synthesize_imu
 
 
 def units_arg(text: str) -> str | float:

@@ -3,7 +3,7 @@
 ``gaitcast evaluate --cross-validate subjects --folds N`` splits the takes by the
 person in them (CMU subject numbers: the folder a take is in), deals the people
 into N folds of about equal size, and for each fold trains a model on the other
-folds' people and scores it on this fold's (:func:`gaitcast.models.evaluation.evaluate`,
+folds' people and scores it on this fold's (:func:`gaitcast.models.evaluation.scoring.evaluate`,
 baselines included: their database is that model's training takes, their window
 and K chosen on its validation takes, which belong to the training people). The
 Bandai dataset-2 actors are not labelled, so its folds go by style
@@ -20,10 +20,10 @@ import os
 from dataclasses import replace
 
 from gaitcast.errors import ConfigError, DataError
-from gaitcast.models.corpora import SUBJECT_PATTERN, behaviour_of, corpus_of, subject_of
-from gaitcast.models.evaluation import BASELINES, EvalConfig, evaluate, label_of, merge
+from gaitcast.models.evaluation.scoring import BASELINES, EvalConfig, evaluate, label_of, merge
+from gaitcast.models.learning.training import TrainConfig, fit, order_paths, prepare_takes
+from gaitcast.models.motion.corpora import SUBJECT_PATTERN, behaviour_of, corpus_of, subject_of
 from gaitcast.models.progress import progress
-from gaitcast.models.training import TrainConfig, fit, order_paths, prepare_takes
 
 GROUPINGS = {
     "subjects": SUBJECT_PATTERN,

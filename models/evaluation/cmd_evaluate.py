@@ -8,7 +8,7 @@ baselines on the same frames.
     gaitcast evaluate --cross-corpus --bvh ../shared/data/cmu-locomotion ../shared/data/bandai-namco-2/bvh
 
 ``--cross-validate`` trains its own models, one per fold, on people the scored
-takes do not show (:mod:`gaitcast.models.cross_validation`), each with a learned
+takes do not show (:mod:`gaitcast.models.evaluation.cross_validation`), each with a learned
 estimator unless ``--estimator hmm``, and reports per person and per behaviour;
 ``--model`` is not used then.
 
@@ -26,7 +26,7 @@ scored against the take's own poses: ``mpjpe_cm`` (root position removed),
 Baselines (``nearest_neighbour``, ``knn_blend``, ``mean_pose``) are built from
 the model's own training takes, found by name and hash in the directories of the
 evaluated files or ``--train-dir``; their window and K are chosen on the model's
-validation takes. See :mod:`gaitcast.models.evaluation`.
+validation takes. See :mod:`gaitcast.models.evaluation.scoring`.
 """
 
 from __future__ import annotations
@@ -34,20 +34,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import typing
 import re
 import sys
+import typing
 
 from gaitcast.argtypes import fold_numbers, positive_float, segment_frames
 from gaitcast.errors import ConfigError
-from gaitcast.models.cross_validation import GROUPINGS, cross_validate
-from gaitcast.models.evaluation import BASELINES, DEFAULT_LABEL, EvalConfig, evaluate
-from gaitcast.models.hmm import HierarchicalModel
-from gaitcast.models.network_training import NetworkConfig, network_config
-from gaitcast.models.runtime import ESTIMATORS, VARIANTS, RuntimeConfig
-from gaitcast.models.samples import expand_bvh, resolve_model
-from gaitcast.models.training import TrainConfig
-from gaitcast.models.virtual_imu import NoiseModel
+from gaitcast.models.evaluation.cross_validation import GROUPINGS, cross_validate
+from gaitcast.models.evaluation.scoring import BASELINES, DEFAULT_LABEL, EvalConfig, evaluate
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.learning.network_training import NetworkConfig, network_config
+from gaitcast.models.learning.training import TrainConfig
+from gaitcast.models.motion.samples import expand_bvh, resolve_model
+from gaitcast.models.runtime.reconstructor import ESTIMATORS, VARIANTS, RuntimeConfig
+from gaitcast.models.sensor.virtual_imu import NoiseModel
 
 KIND_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a word"}
 RESERVED_NAMES = ("model", "hmm", "learned") + BASELINES

@@ -41,8 +41,8 @@ import numpy as np
 
 from gaitcast.errors import DataError
 from gaitcast.models import quat
-from gaitcast.models.joint_map import JointMap, detect_joint_map
-from gaitcast.models.skeleton import Motion
+from gaitcast.models.motion.joint_map import JointMap, detect_joint_map
+from gaitcast.models.motion.skeleton import Motion
 
 GRAVITY = 9.81
 """m/s^2; also the factor from the sensor's g to m/s^2, so both paths agree."""

@@ -90,7 +90,7 @@ def heading_free_positions(global_positions: np.ndarray, hips: int, heading: np.
     hips : int
         Joint index of the hips.
     heading : ndarray, shape (F,)
-        Facing direction, radians (see :func:`gaitcast.models.features.heading_angle`).
+        Facing direction, radians (see :func:`gaitcast.models.sensor.features.heading_angle`).
 
     Returns
     -------

@@ -41,7 +41,7 @@ import numpy as np
 
 from gaitcast.errors import JointMapError
 from gaitcast.models import quat
-from gaitcast.models.skeleton import Skeleton
+from gaitcast.models.motion.skeleton import Skeleton
 
 SIDES = ("left", "right")
 SIDED_PARTS = ("upper_leg", "lower_leg", "foot", "toes", "upper_arm", "forearm", "hand")

@@ -4,7 +4,7 @@ velocity-based blending across jumps between unrelated segments, and two-bone IK
 for the foot clean-up. They write into caller-owned buffers and never allocate.
 
 Quaternions are w-first (:mod:`gaitcast.models.quat`). The tests compare the
-forward kinematics with :meth:`gaitcast.models.skeleton.Skeleton.forward_kinematics`,
+forward kinematics with :meth:`gaitcast.models.motion.skeleton.Skeleton.forward_kinematics`,
 the IK with the target it must reach, the blend with hand-worked angles.
 """
 

@@ -15,7 +15,7 @@ identity: legs straight down, the foot pointing forward and down to the ball, th
 spine straight up, the arms out along +-X. A bone whose parent has one child
 points along :data:`REST_DIRECTION` at rest; the children of a joint with several
 (the hips: the spine and the hip joints; the chest: the neck and the clavicles)
-keep the source rig's geometry (:mod:`gaitcast.models.retarget`). Bone lengths are
+keep the source rig's geometry (:mod:`gaitcast.models.motion.retarget`). Bone lengths are
 the subject's: each take's canonical skeleton has its own person's proportions,
 and a model streams the mean of its training takes'.
 """
@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from gaitcast.models.joint_map import JointMap, PartRef
-from gaitcast.models.skeleton import POSITION_CHANNELS, Skeleton
+from gaitcast.models.motion.joint_map import JointMap, PartRef
+from gaitcast.models.motion.skeleton import POSITION_CHANNELS, Skeleton
 
 SIDES = ("left", "right")
 
@@ -55,7 +55,7 @@ PART_OF: dict[str, str] = {
         ("UpperLeg", "upper_leg"), ("LowerLeg", "lower_leg"), ("Foot", "foot"), ("Toes", "toes"),
         ("Shoulder", "shoulder"), ("UpperArm", "upper_arm"), ("LowerArm", "forearm"), ("Hand", "hand"))},
 }
-"""Canonical joint -> the joint-map body part it is (:mod:`gaitcast.models.joint_map`)."""
+"""Canonical joint -> the joint-map body part it is (:mod:`gaitcast.models.motion.joint_map`)."""
 
 CANONICAL_PARTS: dict[str, str] = {part: name for name, part in PART_OF.items()}
 """Joint-map body part -> canonical joint name (the joint map of a canonical skeleton)."""

@@ -1,8 +1,8 @@
 """Training: BVH takes -> segmented, registered phase segments -> the hierarchical
-HMM (:mod:`gaitcast.models.hmm`).
+HMM (:mod:`gaitcast.models.learning.hmm`).
 
 Takes on any rig and at any frame rate are retargeted onto the canonical body
-(:mod:`gaitcast.models.retarget`) and assigned a corpus (:mod:`gaitcast.models.corpora`);
+(:mod:`gaitcast.models.motion.retarget`) and assigned a corpus (:mod:`gaitcast.models.motion.corpora`);
 a segment budget shared by corpus weights (:func:`select_segments`) bounds the
 model's size, and the model inherits the most restrictive licence of its corpora.
 Per take: 30 Hz pose features, the virtual shin IMU synthesised exactly as the
@@ -31,11 +31,9 @@ import numpy as np
 
 from gaitcast import __version__
 from gaitcast.errors import ConfigError, DataError
-from gaitcast.models import canonical, quat
-from gaitcast.models.contacts import ContactThresholds
-from gaitcast.models.corpora import corpus_of, licence_of
-from gaitcast.models.features import FRAME_RATE, ImuFeatureConfig, PoseFeatures, imu_features, pose_features, stream_yaw
-from gaitcast.models.hmm import (
+from gaitcast.models import quat
+from gaitcast.models.learning.contacts import ContactThresholds
+from gaitcast.models.learning.hmm import (
     PAPER_TRANSITIONS,
     HierarchicalModel,
     Transitions,
@@ -45,14 +43,17 @@ from gaitcast.models.hmm import (
     forward_plan,
     forward_step,
 )
-from gaitcast.models.joint_map import JointMap
-from gaitcast.models.network_training import NetworkConfig
+from gaitcast.models.learning.network_training import NetworkConfig
+from gaitcast.models.learning.registration import heading_free_positions, register
+from gaitcast.models.learning.segmentation import PHASES, Segmentation, SegmentationConfig, segment_motion
+from gaitcast.models.motion import canonical
+from gaitcast.models.motion.corpora import corpus_of, licence_of
+from gaitcast.models.motion.joint_map import JointMap
+from gaitcast.models.motion.retarget import load_take
+from gaitcast.models.motion.skeleton import Motion
 from gaitcast.models.progress import progress
-from gaitcast.models.registration import heading_free_positions, register
-from gaitcast.models.retarget import load_take
-from gaitcast.models.segmentation import PHASES, Segmentation, SegmentationConfig, segment_motion
-from gaitcast.models.skeleton import Motion
-from gaitcast.models.virtual_imu import NoiseModel, SensorPlacement, synthesize_imu
+from gaitcast.models.sensor.features import FRAME_RATE, ImuFeatureConfig, PoseFeatures, imu_features, pose_features, stream_yaw
+from gaitcast.models.sensor.virtual_imu import NoiseModel, SensorPlacement, synthesize_imu
 
 BEHAVIOURS = ("walk", "turn-left", "turn-right", "run", "stand", "jump", "hop")
 K_GRID = (1, 2, 4, 8, 16)
@@ -120,7 +121,7 @@ class Take:
     shape: np.ndarray  # (F, J, 3) heading-free joint positions
     scheme: str = ""  # the source rig's joint-map scheme
     segments: list = field(default_factory=list)
-    corpus: str = ""  # :func:`gaitcast.models.corpora.corpus_of`
+    corpus: str = ""  # :func:`gaitcast.models.motion.corpora.corpus_of`
     offsets: np.ndarray | None = None  # (J, 3) the subject's canonical rest offsets, metres
 
 
@@ -186,7 +187,7 @@ def pose_columns(pf: PoseFeatures, feet_down: np.ndarray, yaw: np.ndarray) -> np
     pf : PoseFeatures
     feet_down : ndarray, shape (F, 2)
     yaw : ndarray, shape (F,)
-        The sensor's yaw (:func:`gaitcast.models.features.stream_yaw`); stored
+        The sensor's yaw (:func:`gaitcast.models.sensor.features.stream_yaw`); stored
         relative to the body's heading as (cos, sin).
     """
     n = len(pf.heading)
@@ -504,7 +505,7 @@ def fit(prepared: list[Take], config: TrainConfig, command: str = "", show_progr
         "validation": validation,
     }
     if config.network is not None:
-        from gaitcast.models.network_training import train_network
+        from gaitcast.models.learning.network_training import train_network
 
         net_arrays, summary["learned_estimator"] = train_network(all_takes, model, config.network, show_progress)
         model.arrays.update(net_arrays)

@@ -27,12 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gaitcast.models import quat
 from gaitcast.errors import DataError
-from gaitcast.models.decimate import Frames, LowPass, decimate
-from gaitcast.models.joint_map import JointMap, detect_joint_map
-from gaitcast.models.skeleton import Motion
-from gaitcast.models.virtual_imu import UP, ImuStream
+from gaitcast.models import quat
+from gaitcast.models.motion.joint_map import JointMap, detect_joint_map
+from gaitcast.models.motion.skeleton import Motion
+from gaitcast.models.sensor.decimate import Frames, LowPass, decimate
+from gaitcast.models.sensor.virtual_imu import UP, ImuStream
 
 FRAME_RATE = 30.0
 """Hz: the rate of every feature, model and published frame."""
@@ -49,7 +49,7 @@ class ImuFeatureConfig:
     anti_alias_hz : float
         Cutoff of the causal Butterworth low-pass every sample channel passes
         through at the native rate before the 30 Hz bins
-        (:class:`gaitcast.models.decimate.LowPass`), Hz; 0 for none (models made
+        (:class:`gaitcast.models.sensor.decimate.LowPass`), Hz; 0 for none (models made
         before it).
     anti_alias_order : int
         That filter's order.

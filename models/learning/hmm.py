@@ -27,12 +27,12 @@ Structure:
   of the conditional covariance ``S_xx - gain S_yx``.
 
 Pose features stored per state are the rotations (4 J), root delta (3), yaw delta
-and root height (see :mod:`gaitcast.models.features`), then whether each foot is
+and root height (see :mod:`gaitcast.models.sensor.features`), then whether each foot is
 on the ground (2) and where the sensor's forward axis points relative to the
 body's heading (cos, sin), which the runtime uses for foot clean-up and to keep
 its heading from drifting; joint angular velocities are left out to keep models
 small. The model's ``pose_features`` meta states the layout. The runtime
-(:mod:`gaitcast.models.runtime`) reads these arrays through numba kernels.
+(:mod:`gaitcast.models.runtime.reconstructor`) reads these arrays through numba kernels.
 """
 
 from __future__ import annotations
@@ -47,9 +47,9 @@ if TYPE_CHECKING:  # imported where used: the daemon never needs scipy
     import scipy.sparse
 
 from gaitcast.errors import ModelError
-from gaitcast.models import canonical
-from gaitcast.models.model_file import ModelFile, load_model, save_model
-from gaitcast.models.network import check_network, has_network
+from gaitcast.models.learning.model_file import ModelFile, load_model, save_model
+from gaitcast.models.motion import canonical
+from gaitcast.models.runtime.network import check_network, has_network
 
 MODEL_KIND = "gaitcast-hierarchical-hmm"
 
@@ -82,7 +82,7 @@ SCHEMA: dict[str, tuple[str, int]] = {
 JOINT_GROUPS = ("legs", "spine_head", "arms", "hands")
 """Joint groups, in the order evaluation reports them (:meth:`HierarchicalModel.joint_groups`)."""
 NETWORK_POSE_PARTS = ("rotations", "root_delta", "yaw_delta", "root_height", "contacts", "sensor_yaw")
-"""The pose-feature parts the learned estimator writes (:func:`gaitcast.models.network.pose_features`)."""
+"""The pose-feature parts the learned estimator writes (:func:`gaitcast.models.runtime.network.pose_features`)."""
 REQUIRED_META = ("behaviours", "phases", "pose_features", "imu_features", "k_segments", "skeleton")
 
 
@@ -387,7 +387,7 @@ class ForwardPlan:
     per_group: np.ndarray  # (N,) segments in each (take, phase) group
 
     def kernel_args(self) -> tuple[np.ndarray, ...]:
-        """The arrays :func:`gaitcast.models.kernels.predict` takes, in its order,
+        """The arrays :func:`gaitcast.models.runtime.kernels.predict` takes, in its order,
         contiguous (int64 indices, float64 shares)."""
         i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
         return (

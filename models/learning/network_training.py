@@ -1,4 +1,4 @@
-"""Training the learned estimator (:mod:`gaitcast.models.network`) with JAX and optax.
+"""Training the learned estimator (:mod:`gaitcast.models.runtime.network`) with JAX and optax.
 
 Only training needs them (the ``train`` extra: ``pip install 'gaitcast[train]'``);
 the run time reads the weights from the model file with numpy and numba.
@@ -30,11 +30,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from gaitcast.errors import ConfigError, DataError, ModelError
-from gaitcast.models import canonical, quat
-from gaitcast.models.network import HEAD, LAYERS, PREFIX, WEIGHTS, OutputLayout
+from gaitcast.models import quat
+from gaitcast.models.learning.segmentation import PHASES
+from gaitcast.models.motion import canonical
 from gaitcast.models.progress import progress
-from gaitcast.models.runtime import PoseColumns
-from gaitcast.models.segmentation import PHASES
+from gaitcast.models.runtime.network import HEAD, LAYERS, PREFIX, WEIGHTS, OutputLayout
+from gaitcast.models.runtime.reconstructor import PoseColumns
 
 
 @dataclass(frozen=True)
@@ -119,7 +120,7 @@ class Sequences:
 
 
 def sequences(takes: list, model, window: int = 90) -> Sequences:
-    """The training material of prepared takes (:class:`gaitcast.models.training.Take`)
+    """The training material of prepared takes (:class:`gaitcast.models.learning.training.Take`)
     in the model's pose layout and phases; windows of ``window`` frames start
     anywhere they fit in their take (a shorter take: at its start only)."""
     cols = PoseColumns.of(model)
