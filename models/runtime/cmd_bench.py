@@ -8,7 +8,11 @@ Each bundled model is timed with each runtime estimator (``bundled`` rows:
 ``{"model", "estimator", "states", "p50_us", "p99_us"}``; the estimator is the
 HMM forward pass, ``hmm``, or the learned estimator, ``learned``, for a model that
 carries one: a step of the network, its pose features, root motion and forward
-kinematics).
+kinematics). An HMM row's ``p50_us`` and ``p99_us`` are the sparse forward step's
+(the default, ``RuntimeConfig.forward``); ``dense_p50_us`` and ``dense_p99_us`` are
+the dense step's on the same frames, timed in alternating blocks of frames so
+that both see the same machine; ``active_p50`` and ``active_max`` count the states
+holding mass after a step. The model-size rows (``inference``) carry the same.
 
 Models of 500 to 10,000 training frames are trained here from real takes
 (walking; walking and running; then turns and standing takes too, where the
@@ -91,17 +95,43 @@ def small_model(files: list[str], frames: int, base: HierarchicalModel) -> Hiera
     return model
 
 
+BLOCK = 30
+"""Frames each forward step is timed on before the other's turn (:func:`time_steps`)."""
+
+
 def time_steps(model: HierarchicalModel, y: np.ndarray, estimator: str = "hmm") -> dict[str, float]:
     """``p50_us`` and ``p99_us`` of one :meth:`Reconstructor.step` over ``y`` (F,
-    D) with ``estimator``, after warm-up."""
-    rec = Reconstructor(model, RuntimeConfig(estimator=estimator))
-    rec.warm_up()
-    seconds = np.empty(len(y))
-    for t in range(len(y)):
-        start = time.perf_counter()
-        rec.step(y[t])
-        seconds[t] = time.perf_counter() - start
-    return {f"p{q}_us": round(float(np.percentile(seconds, q)) * 1e6, 1) for q in (50, 99)}
+    D) with ``estimator``, after warm-up.
+
+    For the HMM those of the sparse forward step, and ``dense_p50_us`` and
+    ``dense_p99_us`` of the dense one: two reconstructors step through the
+    frames in turns of :data:`BLOCK` frames (the same frames, the same load on
+    the machine). ``active_p50`` and ``active_max``: the states holding mass after
+    each step, counted in a run of their own (the count reads every state).
+    """
+    forwards = ("sparse", "dense") if estimator == "hmm" else ("sparse",)
+    recs = [Reconstructor(model, RuntimeConfig(estimator=estimator, forward=forward)) for forward in forwards]
+    for rec in recs:
+        rec.warm_up()
+    seconds = np.empty((len(recs), len(y)))
+    for first in range(0, len(y), BLOCK):
+        for r, rec in enumerate(recs):
+            for t in range(first, min(first + BLOCK, len(y))):
+                start = time.perf_counter()
+                rec.step(y[t])
+                seconds[r, t] = time.perf_counter() - start
+    row = {}
+    for r, prefix in enumerate(("", "dense_")[: len(recs)]):
+        row.update({f"{prefix}p{q}_us": round(float(np.percentile(seconds[r], q)) * 1e6, 1) for q in (50, 99)})
+    if estimator == "hmm":
+        rec = recs[0]
+        rec.reset()
+        active = np.empty(len(y))
+        for t in range(len(y)):
+            rec.step(y[t])
+            active[t] = rec.active_states
+        row.update(active_p50=int(np.percentile(active, 50)), active_max=int(active.max()))
+    return row
 
 
 def warmup_seconds(model_path: str) -> dict:
@@ -167,14 +197,16 @@ def main(argv: list[str] | None = None) -> int:
         json.dump(report, sys.stdout)
         sys.stdout.write("\n")
         return 0
-    print(f"{'model':>10}{'estimator':>10}{'states':>9}{'p50 us':>10}{'p99 us':>10}")
+    dense = lambda r: f"{r['dense_p50_us']:>10.1f}{r['dense_p99_us']:>10.1f}{r['active_p50']:>9}" if "dense_p50_us" in r else f"{'':>29}"  # noqa: E731
+    print("HMM rows: the sparse forward step, then the dense one on the same frames; active: states with mass after a step (median)")
+    print(f"{'model':>10}{'estimator':>10}{'states':>9}{'p50 us':>10}{'p99 us':>10}{'dense p50':>10}{'dense p99':>10}{'active':>9}")
     for r in bundled:
-        print(f"{r['model']:>10}{r['estimator']:>10}{r['states']:>9}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}")
+        print(f"{r['model']:>10}{r['estimator']:>10}{r['states']:>9}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}{dense(r)}")
     if rows:
-        print(f"\n{'frames':>9}{'states':>9}{'segments':>9}{'p50 us':>10}{'p99 us':>10}   paper (i7-6700, per pose)")
+        print(f"\n{'frames':>9}{'states':>9}{'segments':>9}{'p50 us':>10}{'p99 us':>10}{'dense p50':>10}{'dense p99':>10}{'active':>9}   paper (i7-6700, per pose)")
     for r in rows:
         paper = f"{r['paper_s'] * 1e6:>9.0f} us ({r['paper_motions']})" if "paper_s" in r else ""
-        print(f"{r['frames']:>9}{r['states']:>9}{r['segments']:>9}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}   {paper}")
+        print(f"{r['frames']:>9}{r['states']:>9}{r['segments']:>9}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}{dense(r)}   {paper}")
     w = report["warmup_s"]
     print(f"kernel warm-up: {w['cold']} s with an empty numba cache, {w['cached']} s cached; peak RSS {report['rss_mb']} MB")
     return 0

@@ -19,12 +19,57 @@ the others in ``tests/unit/test_kernels.py``) that the tests compare it with on 
 - :func:`interpolate`: the reactive interpolation of the K segments (Eq. 10-11)
   with the Gaussian regression from IMU to pose (Eq. 5-7, 13), rotations
   renormalised.
+
+The sparse forward step (``RuntimeConfig(forward="sparse")``, the default) gives
+the result of :func:`predict`, :func:`update`, :func:`summarise` and
+:func:`reinterpolate` (to rounding: some sums run in another order) without
+visiting every state. Beam pruning leaves most states at zero mass; what holds
+mass each frame is every segment start (the recovery floor, and the flows into
+the next phase and to the other behaviours, put a share into every start each
+frame) and the few states near the belief. So:
+
+- its per-state arrays are in the *sparse order*
+  (:class:`gaitcast.models.runtime.reconstructor.SparseLayout`): the start of
+  segment ``g`` at index ``g``, then the segments' *interior* states (the others),
+  segment after segment, each segment's in its order. The starts are visited
+  every frame, in one pass over ``[0, G)`` per kernel: compact memory, read in
+  order (in the model's order they sit on a different cache line each);
+- the interior states are visited through ascending index lists in the caller's
+  int64 buffers of length S, their lengths in ``counts`` (:data:`N_ACTIVE`,
+  :data:`N_TOUCHED`). The *active* list: those :func:`update_sparse` kept (``z >=
+  0``; ``alpha > 0`` unless it underflowed; ``alpha`` is 0 and ``z`` -1 at the
+  others). The *touched* list: those :func:`predict_sparse` predicted (``pred >
+  0``; ``pred`` is 0 at the others); it skips the successors of states too light
+  to lift them above the beam cut.
+
+The kernels sweep the segments in order together with the listed states, which
+come segment after segment too, and compute each value as the dense kernels do,
+in their order: from the same filtered mass, the prediction and a segment's mass
+and best state are the dense ones bit for bit. Only the scaling's sums (in
+:func:`update_sparse` and :func:`reinterpolate_sparse`) run in another order, so
+the filtered mass differs from the dense one by rounding. The table ``segments``
+(G, 6) int64 has columns :data:`SEG_INTERIOR` ... :data:`SEG_NEXT_GROUP`.
+
+- :func:`uniform_prediction`, :func:`uniform_mass`: the prior as a prediction and
+  as the filtered mass.
+- :func:`predict_sparse`: :func:`predict` at the starts and the states the active ones reach.
+- :func:`update_sparse`: :func:`update` over the starts and the touched states.
+- :func:`carry_prediction`: ``alpha = pred`` (a frame with no data).
+- :func:`summarise_sparse`, :func:`reinterpolate_sparse`: :func:`summarise` and
+  :func:`reinterpolate` over the starts and the active list.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+# Columns of the sparse step's table of segments, (G, 6) int64: where the segment's
+# interior states begin (sparse order), its length, phase, behaviour, (take, phase)
+# group, and the group its within-take share goes to.
+SEG_INTERIOR, SEG_LENGTH, SEG_PHASE, SEG_BEHAVIOUR, SEG_OWN_GROUP, SEG_NEXT_GROUP = 0, 1, 2, 3, 4, 5
+# Entries of the sparse step's ``counts`` (2,) int64: the lengths of the active and the touched list.
+N_ACTIVE, N_TOUCHED = 0, 1
 
 
 @njit(cache=True)
@@ -232,7 +277,6 @@ def summarise(
         Written.
     """
     g_count = segment_start.shape[0]
-    k = top.shape[0]
     phase_posterior[:] = 0.0
     for g in range(g_count):
         first = segment_start[g]
@@ -245,16 +289,27 @@ def summarise(
         segment_mass[g] = m
         segment_best[g] = best
         phase_posterior[segment_phase[g]] += m
+    _rank_segments(segment_mass, segment_best, segment_phase, phase_posterior, power, top, weights, candidates, phase_only)
+
+
+@njit(cache=True)
+def _rank_segments(
+    segment_mass: np.ndarray, segment_best: np.ndarray, segment_phase: np.ndarray, phase_posterior: np.ndarray, power: float,
+    top: np.ndarray, weights: np.ndarray, candidates: np.ndarray, phase_only: bool,
+) -> None:
+    """:func:`summarise`'s choice of the heaviest segments, their weights and
+    candidates, from the segments' mass and best states (arguments as there)."""
+    g_count = segment_mass.shape[0]
+    k = top.shape[0]
     best_phase = 0
     for p in range(phase_posterior.shape[0]):
         if phase_posterior[p] > phase_posterior[best_phase]:
             best_phase = p
     filled = 0
+    lightest = -1.0  # the mass of top[k - 1] once the K are filled (kept here: one compare per segment)
     for g in range(g_count):
         m = segment_mass[g]
-        if phase_only and segment_phase[g] != best_phase:
-            continue
-        if filled == k and m <= segment_mass[top[k - 1]]:
+        if m <= lightest or (phase_only and segment_phase[g] != best_phase):
             continue
         pos = filled if filled < k else k - 1
         while pos > 0 and segment_mass[top[pos - 1]] < m:
@@ -263,6 +318,8 @@ def summarise(
         top[pos] = g
         if filled < k:
             filled += 1
+        if filled == k:
+            lightest = segment_mass[top[k - 1]]
     for j in range(filled, k):
         top[j] = top[0]
     total = 0.0
@@ -507,3 +564,456 @@ def push(history: np.ndarray, y: np.ndarray) -> None:
     for r in range(history.shape[0] - 1):
         history[r] = history[r + 1]
     history[history.shape[0] - 1] = y
+
+
+
+# --- the sparse forward step (see the module's docstring; states in the sparse order) ---
+
+
+@njit(cache=True)
+def uniform_prediction(pred: np.ndarray, touched: np.ndarray, counts: np.ndarray, g_count: int) -> float:
+    """The prior as the prediction of a first frame: ``pred = 1 / S`` everywhere,
+    every interior state touched. Returns the largest prediction, ``1 / S``.
+
+    Parameters
+    ----------
+    pred : (S,) float64, touched : (S,) int64, counts : (2,) int64
+        Written.
+    g_count : int
+        Segments (the starts are the first ``g_count`` states).
+    """
+    s = pred.shape[0]
+    for i in range(s):
+        pred[i] = 1.0 / s
+    for q in range(s - g_count):
+        touched[q] = g_count + q
+    counts[N_TOUCHED] = s - g_count
+    return 1.0 / s
+
+
+@njit(cache=True)
+def uniform_mass(alpha: np.ndarray, active: np.ndarray, counts: np.ndarray, g_count: int) -> None:
+    """The prior as the filtered mass: ``alpha = 1 / S`` everywhere, every interior
+    state active (what a reset leaves, should it be summarised before a frame is
+    filtered). Arguments as in :func:`uniform_prediction`."""
+    s = alpha.shape[0]
+    for i in range(s):
+        alpha[i] = 1.0 / s
+    for q in range(s - g_count):
+        active[q] = g_count + q
+    counts[N_ACTIVE] = s - g_count
+
+
+@njit(cache=True)
+def predict_sparse(
+    alpha: np.ndarray,
+    active: np.ndarray,
+    counts: np.ndarray,
+    segments: np.ndarray,
+    split: np.ndarray,
+    phase_next: np.ndarray,
+    per_phase: np.ndarray,
+    per_behaviour: np.ndarray,
+    per_group: np.ndarray,
+    frame_self: float,
+    frame_next: float,
+    frame_skip: float,
+    floor: float,
+    beam: float,
+    pred: np.ndarray,
+    touched: np.ndarray,
+    phase_flow: np.ndarray,
+    behaviour_flow: np.ndarray,
+    group_flow: np.ndarray,
+) -> float:
+    """:func:`predict` at every start and at the interior states the active ones reach.
+
+    An interior state is predicted if one of its within-segment sources (itself,
+    the one and the two before it) is at least ``light = beam (1 - floor)
+    frame_self max(alpha) / (frame_self + frame_next + frame_skip)`` heavy (less a
+    margin for rounding): a state fed by lighter ones only gets less than
+    ``beam`` times the largest prediction (the heaviest state keeps ``frame_self``
+    of its mass), so :func:`update` would prune it.
+
+    Parameters
+    ----------
+    alpha : (S,) float64
+        Filtered mass of the previous frame (sparse order), zero at the interior
+        states off the active list.
+    active : (S,) int64, counts : (2,) int64
+        The active list and its length ``counts[N_ACTIVE]``; ``counts[N_TOUCHED]``
+        (the last prediction's list, whose states are cleared here) is written.
+    segments : (G, 6) int64
+        The table of segments (``SEG_*`` columns).
+    split : (G, 4) float64, phase_next, per_phase : (P,), per_behaviour : (B,), per_group : (N,) int64
+        As in :func:`predict`.
+    frame_self, frame_next, frame_skip, floor : float
+        As in :func:`predict`.
+    beam : float
+        :func:`update_sparse`'s beam (0 for a frame with no data: it is not
+        pruned, so no state may be skipped).
+    pred : (S,) float64
+        Zero at the interior states off the last touched list; written (sparse order).
+    touched : (S,) int64
+        Written: the touched list, ascending.
+    phase_flow : (P,), behaviour_flow : (B,), group_flow : (N,) float64
+        Scratch.
+
+    Returns
+    -------
+    float
+        The largest prediction.
+    """
+    for q in range(counts[N_TOUCHED]):
+        pred[touched[q]] = 0.0
+    g_count = segments.shape[0]
+    n_active = counts[N_ACTIVE]
+    heaviest = 0.0
+    for a in range(n_active):
+        if alpha[active[a]] > heaviest:
+            heaviest = alpha[active[a]]
+    phase_flow[:] = 0.0
+    behaviour_flow[:] = 0.0
+    group_flow[:] = 0.0
+    # The starts' own terms and the mass leaving each segment from its last two
+    # states, as predict sums them (a zero share is not added: it changes no sum).
+    p = 0
+    for g in range(g_count):
+        length = segments[g, SEG_LENGTH]
+        m = alpha[g]
+        if m > heaviest:
+            heaviest = m
+        at_last = m if length == 1 else 0.0
+        at_last2 = m if length == 2 else 0.0
+        end = segments[g, SEG_INTERIOR] + length - 1
+        while p < n_active and active[p] < end:
+            i = active[p]
+            p += 1
+            if i == end - 1:
+                at_last = alpha[i]
+            elif i == end - 2:
+                at_last2 = alpha[i]
+        v = frame_self * m
+        leave = (frame_next + frame_skip) * at_last
+        if length >= 2:
+            leave += frame_skip * at_last2
+        if leave > 0.0:
+            phase_flow[phase_next[segments[g, SEG_PHASE]]] += leave * split[g, 0]
+            group_flow[segments[g, SEG_NEXT_GROUP]] += leave * split[g, 1]
+            v += leave * split[g, 2]
+            behaviour_flow[segments[g, SEG_BEHAVIOUR]] += leave * split[g, 3]
+        pred[g] = v
+    # Each phase's and group's share per segment (predict's quotients, once each).
+    for ph in range(phase_flow.shape[0]):
+        phase_flow[ph] = phase_flow[ph] / max(per_phase[ph], 1)
+    for k in range(group_flow.shape[0]):
+        group_flow[k] = group_flow[k] / per_group[k]
+    total = 0.0
+    for b in range(behaviour_flow.shape[0]):
+        behaviour_flow[b] = behaviour_flow[b] / max(g_count - per_behaviour[b], 1)
+        total += behaviour_flow[b]
+    keep = 1.0 - floor
+    share = floor / g_count
+    light = 0.0
+    if beam > 0.0:
+        light = beam * (frame_self * heaviest * keep) / (frame_self + frame_next + frame_skip) * (1.0 - 1e-9)
+    top = 0.0
+    n = 0
+    p = 0
+    for g in range(g_count):
+        beg = segments[g, SEG_INTERIOR]
+        length = segments[g, SEG_LENGTH]
+        v = pred[g] + (phase_flow[segments[g, SEG_PHASE]] + group_flow[segments[g, SEG_OWN_GROUP]] + total - behaviour_flow[segments[g, SEG_BEHAVIOUR]])
+        if floor > 0.0:
+            v = v * keep + share
+        pred[g] = v
+        if v > top:
+            top = v
+        # The interior states (positions 1 ... length - 1; position t at beg + t - 1)
+        # the heavy sources of this segment reach: the start (position 0), then its
+        # active states; each once (those up to position `done` are).
+        done = 0
+        i = g
+        t = 0
+        while True:
+            m = alpha[i]
+            if m > 0.0 and m >= light:
+                reach = min(t + 2, length - 1)
+                for u in range(max(t, done + 1), reach + 1):
+                    j = beg + u - 1
+                    v = frame_self * alpha[j]
+                    v += frame_next * alpha[j - 1 if u >= 2 else g]
+                    if u >= 2:
+                        v += frame_skip * alpha[j - 2 if u >= 3 else g]
+                    if floor > 0.0:
+                        v *= keep
+                    if v > 0.0:
+                        pred[j] = v
+                        touched[n] = j
+                        n += 1
+                        if v > top:
+                            top = v
+                if reach > done:
+                    done = reach
+            if p < n_active and active[p] < beg + length - 1:
+                i = active[p]
+                t = i - beg + 1
+                p += 1
+            else:
+                break
+    counts[N_TOUCHED] = n
+    return top
+
+
+@njit(cache=True, fastmath=True)
+def update_sparse(
+    top: float,
+    pred: np.ndarray,
+    touched: np.ndarray,
+    counts: np.ndarray,
+    g_count: int,
+    templates: np.ndarray,
+    y: np.ndarray,
+    inv_sigma: np.ndarray,
+    row: np.ndarray,
+    log_det: np.ndarray,
+    beam: float,
+    z: np.ndarray,
+    alpha: np.ndarray,
+    active: np.ndarray,
+) -> tuple[float, float, float]:
+    """:func:`update` on :func:`predict_sparse`'s prediction: the emissions of the
+    starts and the touched states above the beam cut.
+
+    Parameters
+    ----------
+    top : float
+        The largest prediction (:func:`predict_sparse`'s or :func:`uniform_prediction`'s).
+    pred : (S,) float64, touched : (S,) int64, counts : (2,) int64
+        The prediction (sparse order) and its touched list.
+    g_count : int
+        Segments (the starts are the first ``g_count`` states).
+    templates : (S, D) float32, row : (S,) int64
+        In the sparse order; ``y``, ``inv_sigma``, ``log_det``, ``beam`` as in :func:`update`.
+    z : (S,) float64
+        -1 at the interior states off the active list on entry; written as
+        :func:`update` writes it (sparse order).
+    alpha : (S,) float64
+        Zero at the interior states off the active list on entry; written: the
+        filtered mass (sparse order).
+    active : (S,) int64
+        The active list on entry; written: the interior states kept, ascending,
+        ``counts[N_ACTIVE]`` their number.
+
+    Returns
+    -------
+    log_scale, emin, zmean : float
+        As :func:`update`'s.
+    """
+    d = templates.shape[1]
+    for a in range(counts[N_ACTIVE]):
+        alpha[active[a]] = 0.0
+        z[active[a]] = -1.0
+    cut = beam * top
+    emin = 1e300  # finite sentinels: fastmath assumes no infinities
+    for i in range(g_count):
+        if pred[i] > cut and pred[i] > 0.0:
+            r0 = row[i]
+            acc = 0.0
+            for k in range(d):
+                r = (y[k] - templates[i, k]) * inv_sigma[r0, k]
+                acc += r * r
+            z[i] = acc
+            e = acc + 2.0 * log_det[r0]
+            if e < emin:
+                emin = e
+        else:
+            z[i] = -1.0
+    kept = 0
+    for q in range(counts[N_TOUCHED]):
+        i = touched[q]
+        if pred[i] > cut:
+            r0 = row[i]
+            acc = 0.0
+            for k in range(d):
+                r = (y[k] - templates[i, k]) * inv_sigma[r0, k]
+                acc += r * r
+            z[i] = acc
+            e = acc + 2.0 * log_det[r0]
+            if e < emin:
+                emin = e
+            active[kept] = i
+            kept += 1
+    counts[N_ACTIVE] = kept
+    c = 0.0
+    for i in range(g_count):
+        if z[i] >= 0.0:
+            v = pred[i] * np.exp(-0.5 * (z[i] + 2.0 * log_det[row[i]] - emin))
+            alpha[i] = v
+            c += v
+        else:
+            alpha[i] = 0.0
+    for a in range(kept):
+        i = active[a]
+        v = pred[i] * np.exp(-0.5 * (z[i] + 2.0 * log_det[row[i]] - emin))
+        alpha[i] = v
+        c += v
+    zmean = 0.0
+    if c > 0.0:
+        inv = 1.0 / c
+        for i in range(g_count):
+            if alpha[i] > 0.0:
+                alpha[i] *= inv
+                zmean += alpha[i] * z[i]
+        for a in range(kept):
+            i = active[a]
+            if alpha[i] > 0.0:
+                alpha[i] *= inv
+                zmean += alpha[i] * z[i]
+    return np.log(c), emin, zmean
+
+
+@njit(cache=True)
+def carry_prediction(pred: np.ndarray, touched: np.ndarray, counts: np.ndarray, g_count: int, alpha: np.ndarray, z: np.ndarray, active: np.ndarray) -> None:
+    """``alpha = pred`` for a frame with no data (nothing is pruned): the touched
+    states become the active ones; ``z`` is -1 everywhere (no distances this
+    frame). Arguments as in :func:`update_sparse`."""
+    for a in range(counts[N_ACTIVE]):
+        alpha[active[a]] = 0.0
+        z[active[a]] = -1.0
+    for i in range(g_count):
+        alpha[i] = pred[i]
+        z[i] = -1.0
+    n = counts[N_TOUCHED]
+    for q in range(n):
+        i = touched[q]
+        alpha[i] = pred[i]
+        active[q] = i
+    counts[N_ACTIVE] = n
+
+
+@njit(cache=True)
+def summarise_sparse(
+    alpha: np.ndarray,
+    active: np.ndarray,
+    counts: np.ndarray,
+    segments: np.ndarray,
+    segment_phase: np.ndarray,
+    order: np.ndarray,
+    segment_mass: np.ndarray,
+    segment_best: np.ndarray,
+    power: float,
+    top: np.ndarray,
+    weights: np.ndarray,
+    candidates: np.ndarray,
+    phase_posterior: np.ndarray,
+    phase_only: bool = False,
+) -> None:
+    """:func:`summarise` over the starts and the active list.
+
+    Parameters
+    ----------
+    alpha : (S,) float64, active : (S,) int64, counts : (2,) int64
+        As :func:`update_sparse` leaves them (sparse order).
+    segments : (G, 6) int64, segment_phase : (G,) int64
+    order : (S,) int64
+        The model's state at each index of the sparse order.
+    segment_mass : (G,) float64
+        Written.
+    segment_best : (G,) int64
+        Written: each segment's most probable state, in the sparse order.
+    power, top, weights, phase_posterior, phase_only
+        As in :func:`summarise`.
+    candidates : (K,) int64
+        Written: as in :func:`summarise`, the model's states.
+    """
+    phase_posterior[:] = 0.0
+    n = counts[N_ACTIVE]
+    p = 0
+    for g in range(segments.shape[0]):
+        end = segments[g, SEG_INTERIOR] + segments[g, SEG_LENGTH] - 1
+        best = g
+        m = alpha[g]
+        while p < n and active[p] < end:
+            i = active[p]
+            p += 1
+            m += alpha[i]
+            if alpha[i] > alpha[best]:
+                best = i
+        segment_mass[g] = m
+        segment_best[g] = best
+        phase_posterior[segment_phase[g]] += m
+    _rank_segments(segment_mass, segment_best, segment_phase, phase_posterior, power, top, weights, candidates, phase_only)
+    for j in range(candidates.shape[0]):
+        candidates[j] = order[candidates[j]]
+
+
+@njit(cache=True)
+def reinterpolate_sparse(
+    alpha: np.ndarray, active: np.ndarray, counts: np.ndarray, g_count: int, rank: np.ndarray, pred: np.ndarray, z: np.ndarray, y: np.ndarray,
+    next_state: np.ndarray, mu: np.ndarray, inv_sigma: np.ndarray, mu_log_det: float, log_scale: float, emin: float, log_v: np.ndarray,
+) -> tuple[float, float]:
+    """:func:`reinterpolate` after :func:`update_sparse`, its sums over the starts
+    and the active list (``alpha``, ``pred``, ``z`` (S,) in the sparse order,
+    ``active``, ``counts``, ``g_count`` as there; ``rank`` (S,) int64: each model
+    state's index in the sparse order). ``next_state`` (K,) holds the model's
+    states; the other arguments and the returns as :func:`reinterpolate`'s. A
+    next state counts only if it was kept (``z >= 0``): a start or on the list."""
+    d = y.shape[0]
+    n = counts[N_ACTIVE]
+    top = -np.inf
+    has = False
+    for k in range(next_state.shape[0]):
+        log_v[k] = np.nan
+        if next_state[k] < 0:
+            continue
+        i = rank[next_state[k]]
+        if z[i] < 0.0 or pred[i] <= 0.0:
+            continue
+        acc = 0.0
+        for m in range(d):
+            r = (y[m] - mu[m]) * inv_sigma[m]
+            acc += r * r
+        log_v[k] = np.log(pred[i]) - 0.5 * (acc + 2.0 * mu_log_det - emin) - log_scale
+        alpha[i] = 0.0
+        z[i] = acc
+        has = True
+        if log_v[k] > top:
+            top = log_v[k]
+    zmean = 0.0
+    if not has:
+        for i in range(g_count):
+            if alpha[i] > 0.0:
+                zmean += alpha[i] * z[i]
+        for a in range(n):
+            i = active[a]
+            if alpha[i] > 0.0:
+                zmean += alpha[i] * z[i]
+        return 0.0, zmean
+    kept = 0.0
+    for i in range(g_count):
+        kept += alpha[i]
+    for a in range(n):
+        kept += alpha[active[a]]
+    if kept > 0.0 and np.log(kept) > top:
+        top = np.log(kept)
+    c = kept * np.exp(-top)
+    for k in range(next_state.shape[0]):
+        if not np.isnan(log_v[k]):
+            c += np.exp(log_v[k] - top)
+    scale = np.exp(-top) / c
+    for i in range(g_count):
+        alpha[i] *= scale
+    for a in range(n):
+        alpha[active[a]] *= scale
+    for k in range(next_state.shape[0]):
+        if not np.isnan(log_v[k]):
+            alpha[rank[next_state[k]]] = np.exp(log_v[k] - top) / c
+    for i in range(g_count):
+        if alpha[i] > 0.0:
+            zmean += alpha[i] * z[i]
+    for a in range(n):
+        i = active[a]
+        if alpha[i] > 0.0:
+            zmean += alpha[i] * z[i]
+    return top + np.log(c), zmean

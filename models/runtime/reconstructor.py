@@ -14,7 +14,9 @@ One :class:`Reconstructor` per sensor. Every :meth:`Reconstructor.step`:
 
    The emissions are the template Gaussians (Eq. 8-9) with widths per phase
    (``phase_widths``). States whose predicted mass falls below ``beam`` times the
-   largest are pruned.
+   largest are pruned. By default the step visits the segment starts and the few
+   other states holding mass only (``forward="sparse"``; ``"dense"``, every state,
+   is the reference it equals).
 2. **Phase posterior** (sum of mass per phase) and the **K segments** with the most
    mass, each at its most probable frame.
 3. **Reactive interpolation** of those K candidates with the Gaussian regression
@@ -42,12 +44,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from gaitcast.errors import ModelError
-from gaitcast.models.learning.hmm import HierarchicalModel, forward_plan
+from gaitcast.models.learning.hmm import ForwardPlan, HierarchicalModel, forward_plan
 from gaitcast.models.runtime import kernels, postprocess
 from gaitcast.models.runtime.network import Network, estimators_of, has_network
 from gaitcast.models.sensor.features import FRAME_RATE
 
 VARIANTS = ("online", "window")
+FORWARDS = ("sparse", "dense")
+"""How the HMM's forward pass is computed (:attr:`RuntimeConfig.forward`)."""
 REGRESSION_JOINTS = ("legs", "all")
 CANDIDATES = ("all", "phase")
 ESTIMATORS = ("auto", "hmm", "learned")
@@ -162,6 +166,67 @@ def phase_spread(model: HierarchicalModel) -> np.ndarray:
         var = np.bincount(phase, weights=col * col, minlength=p)[known] / count[known] - mean * mean
         out[known, d] = np.maximum(np.sqrt(np.maximum(var, 0.0)), 1e-3) / total[d]
     return out
+
+
+@dataclass(frozen=True)
+class SparseLayout:
+    """The sparse forward step's order of the states and its table of segments
+    (:mod:`gaitcast.models.runtime.kernels`, "the sparse forward step").
+
+    The sparse order puts the start of segment ``g`` at index ``g`` and then the
+    other (interior) states, segment after segment, each segment's in its order.
+
+    Attributes
+    ----------
+    order : (S,) int64
+        The model's state at each index of the sparse order.
+    rank : (S,) int64
+        Each model state's index in the sparse order (``rank[order] = arange(S)``).
+    segments : (G, 6) int64
+        Per segment (columns ``kernels.SEG_*``): where its interior states begin,
+        its length, phase, behaviour, (take, phase) group, and the group its
+        within-take share goes to.
+    split : (G, 4) float64, phase_next, per_phase : (P,), per_behaviour : (B,), per_group : (N,) int64
+        The :class:`gaitcast.models.learning.hmm.ForwardPlan`'s.
+    """
+
+    order: np.ndarray
+    rank: np.ndarray
+    segments: np.ndarray
+    split: np.ndarray
+    phase_next: np.ndarray
+    per_phase: np.ndarray
+    per_behaviour: np.ndarray
+    per_group: np.ndarray
+
+    def predict_args(self) -> tuple[np.ndarray, ...]:
+        """The arrays :func:`gaitcast.models.runtime.kernels.predict_sparse` takes after ``counts``, in its order."""
+        return self.segments, self.split, self.phase_next, self.per_phase, self.per_behaviour, self.per_group
+
+
+def sparse_layout(plan: ForwardPlan) -> SparseLayout:
+    """The sparse forward step's layout of the transitions ``plan``
+    (:func:`gaitcast.models.learning.hmm.forward_plan`)."""
+    k = kernels
+    i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
+    starts = i64(plan.segment_start)
+    lengths = i64(plan.last) - starts + 1
+    g, s = len(starts), int(lengths.sum())
+    interior = g + np.cumsum(lengths - 1) - (lengths - 1)  # where each segment's interior states begin
+    segment_of = np.repeat(np.arange(g), lengths - 1)
+    order = np.empty(s, dtype=np.int64)
+    order[:g] = starts
+    order[g:] = starts[segment_of] + 1 + (np.arange(s - g) - (interior[segment_of] - g))
+    rank = np.empty(s, dtype=np.int64)
+    rank[order] = np.arange(s)
+    segments = np.empty((g, 6), dtype=np.int64)
+    segments[:, k.SEG_INTERIOR], segments[:, k.SEG_LENGTH] = interior, lengths
+    segments[:, k.SEG_PHASE], segments[:, k.SEG_BEHAVIOUR] = plan.segment_phase, plan.segment_behaviour
+    segments[:, k.SEG_OWN_GROUP], segments[:, k.SEG_NEXT_GROUP] = plan.own_group, plan.next_group
+    return SparseLayout(
+        order=order, rank=rank, segments=segments, split=np.ascontiguousarray(plan.split, dtype=np.float64),
+        phase_next=i64(plan.phase_next), per_phase=i64(plan.per_phase), per_behaviour=i64(plan.per_behaviour), per_group=i64(plan.per_group),
+    )
 
 
 class HeadingFilter:
@@ -355,6 +420,17 @@ class RuntimeConfig:
         (:mod:`gaitcast.models.runtime.network`) the model file may carry; ``auto``, the
         learned one when the model has it. The settings above that name the
         forward pass, the segments or the regression apply to the HMM only.
+    forward : {"sparse", "dense"}
+        How the HMM's forward pass is computed: ``sparse`` (the kernels' "sparse
+        forward step") visits the segment starts, which the floor and the flows
+        between segments reach every frame, and the few other states holding mass
+        and their successors; ``dense`` visits every state (the reference). They
+        agree to rounding (tested: filtered mass within 1e-9 absolute, the same K
+        segments and candidates, every pose value within 1e-9).
+    novelty : bool
+        The learned estimator's confidence also falls when its state is unlike
+        those of known motion (:func:`gaitcast.models.runtime.network.familiarity`;
+        model files that carry the statistics).
 
     """
 
@@ -379,8 +455,12 @@ class RuntimeConfig:
     candidates: str = "all"
     reactive: bool = False
     estimator: str = "auto"
+    forward: str = "sparse"
+    novelty: bool = True
 
     def __post_init__(self) -> None:
+        if self.forward not in FORWARDS:
+            raise ValueError(f"forward {self.forward!r}: one of {', '.join(FORWARDS)}")
         if self.reactive and self.variant != "online":
             raise ValueError("reactive: the online variant only (the window variant re-runs from the prior)")
         if self.candidates not in CANDIDATES:
@@ -512,13 +592,29 @@ class Reconstructor:
         self.k = max(1, min(self.k, g))
         # Buffers (allocated once).
         self._alpha = np.full(s, 1.0 / s)
-        self._pred = np.empty(s)
-        self._z = np.empty(s)
+        self._pred = np.zeros(s)
+        self._z = np.full(s, -1.0)
         self._phase_flow = np.empty(p)
         self._behaviour_flow = np.empty(len(plan.per_behaviour))
-        self._group_flow = np.empty(len(plan.per_group))
+        self._group_flow = np.zeros(len(plan.per_group))
         self._segment_mass = np.empty(g)
         self._segment_best = np.empty(g, dtype=np.int64)
+        self._sparse = config.forward == "sparse"
+        if self._sparse:
+            # The sparse step's arrays are in its order of the states (starts
+            # first: SparseLayout), _alpha, _pred, _z and _segment_best included;
+            # its lists (the kernels' module docstring): the interior states the
+            # last update kept and those the last prediction reached, and their lengths.
+            layout = sparse_layout(plan)
+            self._sparse_plan = layout.predict_args()
+            self._segments, self._order, self._rank = layout.segments, layout.order, layout.rank
+            self._sparse_templates = self._templates[layout.order]
+            self._sparse_row = self._state_q[layout.order]
+            if not config.reactive:
+                self._templates = self._templates[:0]  # model-order templates only for the reactive loop's interpolated model
+            self._active = np.zeros(s, dtype=np.int64)
+            self._touched = np.zeros(s, dtype=np.int64)
+            self._counts = np.zeros(2, dtype=np.int64)
         self._top = np.zeros(self.k, dtype=np.int64)
         self._phase_posterior = np.zeros(p)
         self._weights = np.empty(self.k)
@@ -580,7 +676,7 @@ class Reconstructor:
         self.estimator = resolve_estimator(model, config.estimator)
         """The estimator running: ``"hmm"`` or ``"learned"``."""
         if self.estimator == "learned":
-            self._net = Network(a, d, self.num_joints, p)
+            self._net = Network(a, d, self.num_joints, p, novelty=config.novelty)
             self._reference = np.ascontiguousarray(a["rotation_reference"], dtype=np.float64)
         self.reset()
 
@@ -593,7 +689,10 @@ class Reconstructor:
 
     def reset(self, position: np.ndarray | None = None, heading: float = 0.0) -> None:
         """Forget the past: the prior again, root at ``position`` facing ``heading``."""
-        self._alpha[:] = 1.0 / len(self._alpha)
+        if self._sparse:
+            kernels.uniform_mass(self._alpha, self._active, self._counts, len(self._segments))
+        else:
+            self._alpha[:] = 1.0 / len(self._alpha)
         self._frames = 0
         self._informative = 0
         self._root.reset(position, heading)
@@ -620,12 +719,15 @@ class Reconstructor:
 
     def warm_up(self) -> None:
         """Compile (or load from numba's cache) the kernels this configuration
-        uses, by three steps on the model's own mean features, then reset to the
-        anchor the reconstructor had."""
+        uses, by three steps on the model's own mean features (and, for the HMM,
+        one with no data: the sparse step has a kernel of its own for it), then
+        reset to the anchor the reconstructor had."""
         position, heading = self._root.position.copy(), self._root.heading
         y = np.asarray(self.model.arrays["gauss_mu_y"][0], dtype=np.float64)
         for _ in range(3):  # blending starts on the third frame
             self.step(y, 0.0)
+        if self.estimator == "hmm":
+            self.step(np.full_like(y, np.nan))
         self.reset(position, heading)
 
     def step(self, y: np.ndarray, sensor_yaw: float = float("nan")) -> Pose:
@@ -663,11 +765,18 @@ class Reconstructor:
             for i in range(cfg.window - n, cfg.window):
                 log_c, emin, zmean = self._filter_step(self._history[i], True, first=i == cfg.window - n)
         if self.estimator == "hmm":
-            kernels.summarise(
-                self._alpha, self._segment_start, self._segment_length, self._segment_phase,
-                self._segment_mass, self._segment_best, self.config.weight_power, self._top, self._weights, self._cand_state, self._phase_posterior,
-                cfg.candidates == "phase",
-            )
+            if self._sparse:
+                kernels.summarise_sparse(
+                    self._alpha, self._active, self._counts, self._segments, self._segment_phase, self._order,
+                    self._segment_mass, self._segment_best, cfg.weight_power, self._top, self._weights, self._cand_state, self._phase_posterior,
+                    cfg.candidates == "phase",
+                )
+            else:
+                kernels.summarise(
+                    self._alpha, self._segment_start, self._segment_length, self._segment_phase,
+                    self._segment_mass, self._segment_best, cfg.weight_power, self._top, self._weights, self._cand_state, self._phase_posterior,
+                    cfg.candidates == "phase",
+                )
             self._interpolate(informative)
             if cfg.reactive:
                 self._react_log_det = kernels.interpolated_model(
@@ -724,10 +833,18 @@ class Reconstructor:
         """World joint rotations of the last step, (J, 4) (a view)."""
         return self._rot_g
 
+    @property
+    def active_states(self) -> int:
+        """States holding mass after the last step (the HMM's; counted over all S
+        states: for benchmarks and tests, not per frame)."""
+        return int(np.count_nonzero(self._alpha))
+
     # --- the steps ---
 
     def _filter_step(self, y: np.ndarray, informative: bool, first: bool) -> tuple[float, float, float]:
         """One forward step of ``self._alpha`` on the IMU features ``y`` (D,)."""
+        if self._sparse:
+            return self._sparse_filter_step(y, informative, first)
         cfg = self.config
         alpha = self._alpha
         if first:
@@ -742,6 +859,28 @@ class Reconstructor:
         if cfg.reactive and not first:
             log_f, zmean = kernels.reinterpolate(alpha, self._pred, self._z, y, self._next_state, self._react_mu, self._react_inv_sigma,
                                                  self._react_log_det, log_c, emin, self._react_log_v)
+            log_c += log_f
+        return log_c, emin, zmean
+
+    def _sparse_filter_step(self, y: np.ndarray, informative: bool, first: bool) -> tuple[float, float, float]:
+        """:meth:`_filter_step` by the sparse kernels (``forward="sparse"``)."""
+        cfg = self.config
+        alpha, pred, counts, g = self._alpha, self._pred, self._counts, len(self._segments)
+        if first:
+            top = kernels.uniform_prediction(pred, self._touched, counts, g)
+        else:
+            floor = cfg.floor if cfg.variant == "online" else 0.0
+            beam = cfg.beam if informative else 0.0  # a frame with no data is not pruned: all of its prediction is kept
+            top = kernels.predict_sparse(alpha, self._active, counts, *self._sparse_plan, *self._frame_moves, floor, beam,
+                                         pred, self._touched, self._phase_flow, self._behaviour_flow, self._group_flow)
+        if not informative:
+            kernels.carry_prediction(pred, self._touched, counts, g, alpha, self._z, self._active)
+            return 0.0, 0.0, 0.0
+        log_c, emin, zmean = kernels.update_sparse(top, pred, self._touched, counts, g, self._sparse_templates, y, self._inv_sigma,
+                                                   self._sparse_row, self._log_det, cfg.beam, self._z, alpha, self._active)
+        if cfg.reactive and not first:
+            log_f, zmean = kernels.reinterpolate_sparse(alpha, self._active, counts, g, self._rank, pred, self._z, y, self._next_state, self._react_mu,
+                                                        self._react_inv_sigma, self._react_log_det, log_c, emin, self._react_log_v)
             log_c += log_f
         return log_c, emin, zmean
 

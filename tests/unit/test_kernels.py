@@ -8,6 +8,7 @@ from gaitcast.models import quat
 from gaitcast.models.learning.hmm import HierarchicalModel, Transitions, forward_plan, forward_step
 from gaitcast.models.motion.skeleton import Skeleton
 from gaitcast.models.runtime import kernels, postprocess
+from gaitcast.models.runtime.reconstructor import sparse_layout
 
 SEEDS = [0, 1, 2, 3, 4]
 
@@ -184,10 +185,12 @@ def test_summarise_equals_the_numpy_reference(seed, power, phase_only):
 
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("beam", [0.0, 0.2])
-def test_the_reactive_loop_equals_emissions_replaced_from_scratch(seed, beam):
-    """update + reinterpolate against the filter written out directly: every state's
-    template emission, except the candidates' next states, which get the
-    interpolated model N(y; sum w_k y_k', sum w_k^2 Sigma_k') (Eq. 10-12, 14)."""
+@pytest.mark.parametrize("forward", ["dense", "sparse"])
+def test_the_reactive_loop_equals_emissions_replaced_from_scratch(seed, beam, forward):
+    """update + reinterpolate (or their sparse kernels) against the filter written
+    out directly: every state's template emission, except the candidates' next
+    states, which get the interpolated model N(y; sum w_k y_k', sum w_k^2 Sigma_k')
+    (Eq. 10-12, 14)."""
     model = random_model(seed)
     a = model.arrays
     rng = np.random.default_rng(500 + seed)
@@ -221,9 +224,17 @@ def test_the_reactive_loop_equals_emissions_replaced_from_scratch(seed, beam):
         pred = rng.dirichlet(np.ones(s))
         pred[want_next[live]] *= 5.0
         pred /= pred.sum()
-        alpha, z = np.empty(s), np.empty(s)
-        log_c, emin, _ = kernels.update(pred, templates, y, 1.0 / sigma, row, log_det, beam, z, alpha)
-        log_f, zmean = kernels.reinterpolate(alpha, pred, z, y, nxt, mu, inv, mu_log_det, log_c, emin, np.empty(k))
+        if forward == "dense":
+            alpha, z = np.empty(s), np.empty(s)
+            log_c, emin, _ = kernels.update(pred, templates, y, 1.0 / sigma, row, log_det, beam, z, alpha)
+            log_f, zmean = kernels.reinterpolate(alpha, pred, z, y, nxt, mu, inv, mu_log_det, log_c, emin, np.empty(k))
+        else:
+            sp = SparseState(sparse_layout(forward_plan(model)))
+            sp.predicted(pred)
+            log_c, emin, _ = sp.update(templates, y, 1.0 / sigma, row, log_det, beam)
+            log_f, zmean = kernels.reinterpolate_sparse(sp.alpha, sp.active, sp.counts, sp.g, sp.layout.rank, sp.pred, sp.z, y, nxt, mu, inv,
+                                                        mu_log_det, log_c, emin, np.empty(k))
+            alpha = sp.alpha[sp.layout.rank]
         log_e = -0.5 * ((((y - templates) / sigma[row]) ** 2).sum(axis=1) + 2 * log_det[row])
         z_ref = (((y - templates) / sigma[row]) ** 2).sum(axis=1)
         z_react = (((y - mu) * inv) ** 2).sum()
@@ -238,6 +249,205 @@ def test_the_reactive_loop_equals_emissions_replaced_from_scratch(seed, beam):
         np.testing.assert_allclose(alpha, ref, rtol=1e-9, atol=1e-300, err_msg=f"seed {seed}")
         assert log_c + log_f - 0.5 * emin == pytest.approx(top + np.log(total), rel=1e-9, abs=1e-9)  # the frame's likelihood (less 2 pi)
         assert zmean == pytest.approx(float(np.sum(ref * z_ref)), rel=1e-9)
+
+
+class SparseState:
+    """The sparse forward step's buffers for one model (as the Reconstructor
+    keeps them), in its order of the states (``layout``), starting from no mass."""
+
+    def __init__(self, layout) -> None:
+        self.layout = layout
+        s, self.g = len(layout.order), len(layout.segments)
+        self.alpha, self.pred, self.z = np.zeros(s), np.zeros(s), np.full(s, -1.0)
+        self.active, self.touched = np.zeros(s, np.int64), np.zeros(s, np.int64)
+        self.counts = np.zeros(2, np.int64)
+        p, b, n = len(layout.per_phase), len(layout.per_behaviour), len(layout.per_group)
+        self.flows = np.empty(p), np.empty(b), np.empty(n)
+        self.top = 0.0
+
+    def filtered(self, alpha: np.ndarray) -> None:
+        """Set the filtered mass (S,), in the model's order (its states with mass active)."""
+        self.alpha[:] = alpha[self.layout.order]
+        kept = np.flatnonzero(self.alpha[self.g :] > 0) + self.g
+        self.active[: len(kept)] = kept
+        self.counts[kernels.N_ACTIVE] = len(kept)
+        self.z[:] = -1.0
+
+    def predicted(self, pred: np.ndarray) -> None:
+        """Set a prediction (S,), in the model's order, every interior state touched."""
+        self.pred[:] = pred[self.layout.order]
+        kept = np.flatnonzero(self.pred[self.g :] > 0) + self.g
+        self.touched[: len(kept)] = kept
+        self.counts[kernels.N_TOUCHED] = len(kept)
+        self.top = float(pred.max())
+
+    def predict(self, model, floor: float, beam: float) -> float:
+        t = model.transitions
+        self.top = kernels.predict_sparse(self.alpha, self.active, self.counts, *self.layout.predict_args(), t.frame_self, t.frame_next, t.frame_skip,
+                                          floor, beam, self.pred, self.touched, *self.flows)
+        return self.top
+
+    def update(self, templates, y, inv_sigma, row, log_det, beam) -> tuple[float, float, float]:
+        """:func:`kernels.update_sparse` with model-order ``templates`` (S, D) and ``row`` (S,)."""
+        order = self.layout.order
+        return kernels.update_sparse(self.top, self.pred, self.touched, self.counts, self.g, np.ascontiguousarray(templates[order]), y, inv_sigma,
+                                     np.ascontiguousarray(row[order]), log_det, beam, self.z, self.alpha, self.active)
+
+    def listed(self, which: str) -> np.ndarray:
+        return (self.active if which == "active" else self.touched)[: self.counts[kernels.N_ACTIVE if which == "active" else kernels.N_TOUCHED]]
+
+
+def sparse_mass(rng: np.random.Generator, s: int, where: str) -> np.ndarray:
+    """A filtered mass (S,): on every state, on about a third of them, or nearly
+    all on one state (the rest a millionth: light states whose successors the
+    sparse prediction skips)."""
+    alpha = rng.dirichlet(np.ones(s))
+    if where == "some":
+        alpha[rng.random(s) < 0.7] = 0.0
+        alpha[rng.integers(s)] += 0.1  # never empty
+    elif where == "peaked":
+        alpha *= 1e-6
+        alpha[rng.integers(s)] += 1.0
+    return alpha / alpha.sum()
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_sparse_layout_puts_the_starts_first_and_keeps_each_segment_in_order(seed):
+    model = random_model(seed)
+    a = model.arrays
+    layout = sparse_layout(forward_plan(model))
+    g, s = len(a["segment_start"]), model.num_states
+    assert np.array_equal(np.sort(layout.order), np.arange(s)) and np.array_equal(layout.order[layout.rank], np.arange(s))
+    assert np.array_equal(layout.order[:g], a["segment_start"])
+    seg = layout.segments
+    np.testing.assert_array_equal(seg[:, kernels.SEG_LENGTH], a["segment_length"])
+    for k in range(g):  # a segment's interior states follow each other, in its order
+        first, n, beg = a["segment_start"][k], a["segment_length"][k], seg[k, kernels.SEG_INTERIOR]
+        np.testing.assert_array_equal(layout.order[beg : beg + n - 1], np.arange(first + 1, first + n))
+    assert np.all(np.diff(seg[:, kernels.SEG_INTERIOR]) == seg[:-1, kernels.SEG_LENGTH] - 1)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("floor", [0.0, 0.01])
+@pytest.mark.parametrize("continuity", [0.0, 0.7])
+@pytest.mark.parametrize("beam", [0.0, 0.2])
+@pytest.mark.parametrize("where", ["everywhere", "some", "peaked"])
+def test_the_sparse_predict_equals_the_dense_kernel_and_the_numpy_step(seed, floor, continuity, beam, where):
+    """At every start and touched state the prediction is :func:`kernels.predict`'s
+    bit for bit (and the numpy step's to rounding); the states left out are zero
+    or below the beam cut, so :func:`kernels.update` prunes them anyway."""
+    model = random_model(seed)
+    plan, arrays = plan_arrays(model, continuity)
+    rng = np.random.default_rng(600 + seed)
+    s = model.num_states
+    alpha = sparse_mass(rng, s, where)
+    expected = forward_step(model, plan, alpha)
+    if floor:
+        expected = (1 - floor) * expected
+        np.add.at(expected, plan.segment_start, floor / len(plan.segment_start))
+    t = model.transitions
+    dense = np.empty(s)
+    kernels.predict(alpha, *arrays, t.frame_self, t.frame_next, t.frame_skip, floor, dense, *scratch(plan))
+    sp = SparseState(sparse_layout(plan))
+    sp.filtered(alpha)
+    sp.pred[:] = rng.random(s) * (np.arange(s) < sp.g)  # the kernel overwrites the starts and clears its last touched list
+    top = sp.predict(model, floor, beam)
+    order, touched = sp.layout.order, sp.listed("touched")
+    assert np.all(np.diff(touched) > 0) and np.all(touched >= sp.g)
+    computed = np.concatenate((np.arange(sp.g), touched))
+    np.testing.assert_array_equal(sp.pred[computed], dense[order[computed]], err_msg=f"seed {seed}")
+    np.testing.assert_allclose(sp.pred[computed], expected[order[computed]], rtol=1e-12, atol=1e-15, err_msg=f"seed {seed}")
+    assert top == dense.max()
+    left_out = np.setdiff1d(np.arange(sp.g, s), touched)
+    assert np.all(sp.pred[left_out] == 0.0)
+    assert np.all(dense[order[left_out]] <= beam * top), f"seed {seed}: a state left out would have been kept"
+    if beam == 0.0:
+        assert np.all(dense[order[left_out]] == 0.0)
+    elif where == "peaked":
+        assert len(left_out) > 0  # the skipping is exercised
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("beam", [0.0, 0.2, 0.6])
+@pytest.mark.parametrize("where", ["everywhere", "some", "peaked"])
+def test_the_sparse_update_equals_the_numpy_reference(seed, beam, where):
+    """After the sparse prediction (which leaves some states out), the emissions,
+    the scaling and the kept states are the numpy reference's on the full prediction."""
+    model = random_model(seed)
+    plan = forward_plan(model, 0.7)
+    rng = np.random.default_rng(700 + seed)
+    s = model.num_states
+    alpha = sparse_mass(rng, s, where)
+    floor = 0.01
+    expected = (1 - floor) * forward_step(model, plan, alpha)
+    np.add.at(expected, plan.segment_start, floor / len(plan.segment_start))
+    templates = model.arrays["state_y"].astype(np.float32)
+    y = rng.normal(size=templates.shape[1])
+    rows = 3
+    sigma = model.arrays["emission_sigma"].astype(np.float64) * rng.uniform(0.5, 2.0, size=(rows, templates.shape[1]))
+    row = rng.integers(0, rows, size=s)
+    log_det = np.log(sigma).sum(axis=1)
+    sp = SparseState(sparse_layout(plan))
+    sp.filtered(alpha)
+    sp.z[sp.listed("active")] = 1.0  # as an update leaves its kept states
+    sp.predict(model, floor, beam)
+    log_c, emin, zmean = sp.update(templates, y, 1.0 / sigma, row, log_det, beam)
+    ref_alpha, ref_c, ref_emin, ref_zmean = update_reference(expected, templates, y, 1.0 / sigma, row, log_det, beam)
+    rank = sp.layout.rank
+    np.testing.assert_allclose(sp.alpha[rank], ref_alpha, rtol=1e-9, atol=1e-15, err_msg=f"seed {seed}")
+    assert (log_c, emin, zmean) == pytest.approx((ref_c, ref_emin, ref_zmean), rel=1e-9)
+    keep = (expected > beam * expected.max()) & (expected > 0)
+    np.testing.assert_array_equal(sp.z[rank] >= 0, keep)
+    kept = rank[keep]
+    np.testing.assert_array_equal(sp.listed("active"), np.sort(kept[kept >= sp.g]))
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_a_frame_with_no_data_carries_the_whole_prediction(seed):
+    model = random_model(seed)
+    plan = forward_plan(model)
+    rng = np.random.default_rng(800 + seed)
+    alpha = sparse_mass(rng, model.num_states, "some")
+    expected = forward_step(model, plan, alpha)
+    sp = SparseState(sparse_layout(plan))
+    sp.filtered(alpha)
+    sp.predict(model, 0.0, 0.0)
+    kernels.carry_prediction(sp.pred, sp.touched, sp.counts, sp.g, sp.alpha, sp.z, sp.active)
+    np.testing.assert_allclose(sp.alpha[sp.layout.rank], expected, rtol=1e-12, atol=1e-15, err_msg=f"seed {seed}")
+    assert np.all(sp.z == -1.0) and np.array_equal(sp.listed("active"), sp.listed("touched"))
+
+
+def test_the_sparse_prior_is_uniform():
+    model = random_model(0)
+    sp = SparseState(sparse_layout(forward_plan(model)))
+    s = model.num_states
+    assert kernels.uniform_prediction(sp.pred, sp.touched, sp.counts, sp.g) == 1.0 / s
+    assert np.all(sp.pred == 1.0 / s) and np.array_equal(sp.listed("touched"), np.arange(sp.g, s))
+    kernels.uniform_mass(sp.alpha, sp.active, sp.counts, sp.g)
+    assert np.all(sp.alpha == 1.0 / s) and np.array_equal(sp.listed("active"), np.arange(sp.g, s))
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("power", [1.0, 0.5])
+@pytest.mark.parametrize("phase_only", [False, True], ids=["all", "phase"])
+@pytest.mark.parametrize("where", ["everywhere", "some"])
+def test_the_sparse_summarise_equals_the_numpy_reference(seed, power, phase_only, where):
+    model = random_model(seed)
+    a = model.arrays
+    rng = np.random.default_rng(900 + seed)
+    alpha = sparse_mass(rng, model.num_states, where)
+    g, p = len(a["segment_start"]), len(a["phase_next"])
+    k = min(3, g)
+    sp = SparseState(sparse_layout(forward_plan(model)))
+    sp.filtered(alpha)
+    mass, best, top, w, cand, post = np.empty(g), np.empty(g, np.int64), np.empty(k, np.int64), np.empty(k), np.empty(k, np.int64), np.empty(p)
+    kernels.summarise_sparse(sp.alpha, sp.active, sp.counts, sp.layout.segments, a["segment_phase"].astype(np.int64), sp.layout.order,
+                             mass, best, power, top, w, cand, post, phase_only)
+    ref = summarise_reference(alpha, a["segment_start"], a["segment_length"], a["segment_phase"], k, p, power, phase_only)
+    n = len(ref[2])
+    for got, want in zip((mass, sp.layout.order[best], top[:n], w[:n], cand[:n], post), ref):
+        np.testing.assert_allclose(got, want, rtol=1e-12, err_msg=f"seed {seed}")
+    assert np.all(w[n:] == 0.0)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
