@@ -34,7 +34,7 @@ THIRD=$(ls "$B"/*.bvh | awk 'NR % 3 == 1')
 "$G" evaluate --model default --bvh $THIRD --train-dir "$C" --label "$LABEL" --json > "$OUT/cmu_to_bandai.json"
 "$G" evaluate --model default --bvh $THIRD --label "$LABEL" --json --no-baselines --sensor ideal > "$OUT/cmu_to_bandai_ideal.json"
 "$G" evaluate --model default --bvh $THIRD --label "$LABEL" --json --no-baselines --noise high --misalign 10 > "$OUT/cmu_to_bandai_noise.json"
-for without in "--sensor ideal" "--anti-alias 0" "--floor-window 0"; do
+for without in "--sensor ideal" "--anti-alias 0" "--floor-window 0" "--motion-cutoff 0"; do
     name=$(echo "$without" | tr -cd 'a-z0-9')
     "$G" train --bvh "$C" --learned $without -o "$OUT/without_$name.gcm" --json > "$OUT/without_${name}_train.json"
     "$G" evaluate --model "$OUT/without_$name.gcm" --bvh $THIRD --label "$LABEL" --json --no-baselines > "$OUT/cmu_to_bandai_without_$name.json"
@@ -43,7 +43,10 @@ done
 # four styles, score on two (youthful, the third, chose the runtime's defaults).
 "$G" train --bvh $(ls "$B"/*.bvh | grep -E '_(active|exhausted|feminine|normal)_') -o "$OUT/style.gcm" --json > "$OUT/style_train.json"
 "$G" evaluate --model "$OUT/style.gcm" --bvh $(ls "$B"/*.bvh | grep -E '_(elderly|masculine)_') --label "$LABEL" --json > "$OUT/b.json"
-# Confidence on behaviours a model never saw, against held-out takes of those it knows.
+# Confidence on a behaviour no model saw (walking backwards), on people never seen,
+# against the known behaviours of the same people; and without the familiarity.
+"$G" evaluate --cross-validate subjects --folds 5 --only-folds 1,2 --hold-out-behaviour backwards --no-baselines --compare plain:novelty=false --bvh "$C" --json > "$OUT/cross_subject_without_backwards.json"
+# The same within the Bandai session (its takes of the behaviour held out, against held-out takes of those it knows).
 for held in _run_ walk-turn; do
     name=${held//[-_]/}
     "$G" train --bvh $(ls "$B"/*.bvh | grep -v -- "$held") -o "$OUT/no$name.gcm" --json > "$OUT/no${name}_train.json"

@@ -21,6 +21,14 @@ def positive_float(text: str) -> float:
     return value
 
 
+def non_negative_float(text: str) -> float:
+    """A number >= 0."""
+    value = _parse(text, float, "a number")
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
+    return value
+
+
 def floor_window(text: str) -> float:
     """Seconds of a foot point's floor level: 0 (the whole take) or at least 0.5 (a
     shorter window would hold no stance and take every still frame for the floor)."""

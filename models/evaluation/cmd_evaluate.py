@@ -22,7 +22,7 @@ Each take's shin IMU is synthesised as the emulator would stream it (native rate
 noise, decimation), the runtime reconstructs it frame by frame, and the result is
 scored against the take's own poses: ``mpjpe_cm`` (root position removed),
 ``mpjpe_heading_cm`` (heading removed too), ``angle_deg``, ``jitter`` (m/s^3),
-``root_speed_error`` (m/s), ``phase_agreement``, ``confidence``, ``by_group``.
+``root_speed_error`` (m/s), ``phase_agreement`` (and within a frame, ``phase_agreement_1f``), ``confidence``, ``by_group``.
 Baselines (``nearest_neighbour``, ``knn_blend``, ``mean_pose``) are built from
 the model's own training takes, found by name and hash in the directories of the
 evaluated files or ``--train-dir``; their window and K are chosen on the model's
@@ -52,8 +52,8 @@ from gaitcast.models.sensor.virtual_imu import NoiseModel
 KIND_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a word"}
 RESERVED_NAMES = ("model", "hmm", "learned") + BASELINES
 """Runs a report has by these names: a --compare variant may not take one."""
-METRICS = ("mpjpe_cm", "mpjpe_heading_cm", "angle_deg", "jitter", "root_speed_error", "phase_agreement", "confidence")
-HEADERS = ("mpjpe cm", "-heading", "angle deg", "jitter", "speed err", "phase", "confidence")
+METRICS = ("mpjpe_cm", "mpjpe_heading_cm", "angle_deg", "jitter", "root_speed_error", "phase_agreement", "phase_agreement_1f", "confidence")
+HEADERS = ("mpjpe cm", "-heading", "angle deg", "jitter", "speed err", "phase", "phase 1f", "confidence")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -79,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cross-corpus", action="store_true", help="the same as --cross-validate corpora: train on every corpus but one, score on that one, for each")
     p.add_argument("--folds", type=int, default=5, help="folds of --cross-validate subjects|styles (default 5)")
     p.add_argument("--only-folds", type=fold_numbers, default=(), metavar="I,J", help="with --cross-validate: run only these folds of the same split (numbered from 1), to run a long protocol in parts")
+    p.add_argument("--hold-out-behaviour", metavar="NAME", help="with --cross-validate: train no fold's model on this behaviour (e.g. run; as the report's 'by behaviour' names it) and compare the confidence on it with the known behaviours'")
     p.add_argument("--group-pattern", metavar="REGEX", help="with --cross-validate: a regular expression whose first group, searched in a take's path, names its person")
     p.add_argument("--segment-frames", type=segment_frames, default=TrainConfig.segment_frames, help="with --cross-validate: the models' segment budget (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -104,8 +105,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.cross_validate not in (None, "corpora"):
             raise ConfigError(f"--cross-corpus and --cross-validate {args.cross_validate}: choose one")
         args.cross_validate = "corpora"
-    if args.only_folds and not args.cross_validate:
-        raise ConfigError("--only-folds: only with --cross-validate (or --cross-corpus)")
+    for flag, value in (("--only-folds", args.only_folds), ("--hold-out-behaviour", args.hold_out_behaviour)):
+        if value and not args.cross_validate:
+            raise ConfigError(f"{flag}: only with --cross-validate (or --cross-corpus)")
     if args.cross_validate:
         return _cross_validate(args, runtime)
     model_path = resolve_model(args.model)
@@ -190,7 +192,8 @@ def _cross_validate(args: argparse.Namespace, runtime: RuntimeConfig) -> int:
     network = network_config(args.network_steps) if args.estimator != "hmm" else None
     train_config = TrainConfig(segment_frames=args.segment_frames, network=network, sensor=args.sensor)
     report = cross_validate(expand_bvh(args.bvh), args.cross_validate, args.folds, train_config, config,
-                            pattern=args.group_pattern, show_progress=sys.stderr.isatty(), only_folds=args.only_folds)
+                            pattern=args.group_pattern, show_progress=sys.stderr.isatty(), only_folds=args.only_folds,
+                            hold_out_behaviour=args.hold_out_behaviour)
     if args.json:
         return _print_json(report)
     print(f"{report['protocol']}: folds {','.join(map(str, report['settings']['folds_run']))} of {report['settings']['folds']}, noise {args.noise}, misalign {args.misalign} deg")
@@ -203,6 +206,10 @@ def _cross_validate(args: argparse.Namespace, runtime: RuntimeConfig) -> int:
                     print(_row(f"  {name} {method}".rstrip() if name else f"  {method}", m))
     if "gain_over_knn_blend_pct" in report:
         print(f"model vs knn_blend on the same frames: {report['gain_over_knn_blend_pct']:+.1f} % (positive: the model is better)")
+    if "held_out_behaviour" in report:
+        h = report["held_out_behaviour"]
+        print(f"{h['behaviour']} (trained on by no fold): confidence {h['novel']['confidence']}, MPJPE {h['novel']['mpjpe_cm']} cm; "
+              f"known behaviours: confidence {h['known']['confidence']}, MPJPE {h['known']['mpjpe_cm']} cm")
     for f in report["folds"]:
         c = f.get("baseline_choice") or {}
         chosen = f" knn_blend W={c['knn_blend']['window']} K={c['knn_blend']['k']} ({c['chosen_on']})" if c else ""

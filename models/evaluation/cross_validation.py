@@ -63,6 +63,19 @@ def _label(path: str, pattern: str) -> str:
     return behaviour_of(path) or label_of(path, pattern)
 
 
+def _novelty(overall: dict, novel: dict, known: dict, behaviour: str) -> dict:
+    """The model's confidence and error on a behaviour no model was trained on
+    against those on the known behaviours (same unseen people)."""
+    keys = ("frames", "mpjpe_cm", "confidence")
+    out = {"behaviour": behaviour, "novel": {k: novel["model"].get(k) for k in keys}, "known": {k: known["model"].get(k) for k in keys}}
+    for name in overall:
+        if name != "model" and "confidence" in novel.get(name, {}):
+            out[name] = {"novel": novel[name]["confidence"], "known": known[name]["confidence"]}
+    if out["novel"]["confidence"] is not None and out["known"]["confidence"] is not None:
+        out["confidence_lower_on_novel"] = out["novel"]["confidence"] < out["known"]["confidence"]
+    return out
+
+
 def _check_folds(only_folds: tuple[int, ...], n: int) -> None:
     wrong = [i for i in only_folds if not 1 <= i <= n]
     if wrong:
@@ -78,6 +91,7 @@ def cross_validate(
     pattern: str | None = None,
     show_progress: bool = False,
     only_folds: tuple[int, ...] = (),
+    hold_out_behaviour: str | None = None,
 ) -> dict:
     """Train on some people, score on the others, for every fold; the JSON-shaped report.
 
@@ -94,6 +108,12 @@ def cross_validate(
         Run only these folds (numbered from 1) of the same split: a protocol too
         long for one sitting, run in parts (on several machines or days) whose
         per-fold results add up to the whole.
+    hold_out_behaviour : str, optional
+        A behaviour (as the report's ``by_behaviour`` names it, e.g. ``run``) no
+        fold's model is trained on; the scored people's takes of it are scored as
+        usual, so the report's ``held_out_behaviour`` compares the confidence (and
+        the error) on a behaviour never seen with that on the known ones, on the
+        same unseen people.
 
     Returns
     -------
@@ -111,6 +131,10 @@ def cross_validate(
     missing = [p for p in ordered if by != "corpora" and group_of(p, by, pattern) is None]  # a corpus always is one
     if missing:
         raise DataError(f"{len(missing)} takes have no {by[:-1]} (e.g. {missing[0]}): the pattern {pattern or GROUPINGS[by]!r} does not match their paths")
+    label_pattern = eval_config.label
+    label = {p: _label(p, label_pattern) for p in ordered}
+    if hold_out_behaviour is not None and hold_out_behaviour not in set(label.values()):
+        raise DataError(f"--hold-out-behaviour {hold_out_behaviour!r}: no take has it (the takes' behaviours: {', '.join(sorted(set(label.values())))})")
     prepared = prepare_takes(ordered, train_config, show_progress)
     group = {t.path: group_of(t.path, by, pattern, t.scheme) for t in prepared}
     members: dict[str, list[str]] = {}
@@ -123,7 +147,6 @@ def cross_validate(
     run = sorted(set(only_folds)) or list(range(1, len(fold_groups) + 1))
     roots = sorted({os.path.dirname(os.path.abspath(p)) for p in ordered})
     config = replace(eval_config, train_dirs=eval_config.train_dirs or roots)
-    label_pattern = eval_config.label
     cache: dict = {}
     parts: dict[str, dict[str, dict]] = {m: {} for m in ("model",) + BASELINES}
     fold_reports = []
@@ -131,7 +154,7 @@ def cross_validate(
         held = fold_groups[i]
         held_set = set(held)
         scored = [p for p in ordered if group[p] in held_set]
-        training = [t for t in prepared if group[t.path] not in held_set]
+        training = [t for t in prepared if group[t.path] not in held_set and label[t.path] != hold_out_behaviour]
         model, summary = fit(training, train_config, show_progress=show_progress)
         report = evaluate(model, scored, config, model_name=f"fold {i + 1}", cache=cache, keep_parts=True)
         parts["model"].update(report["parts"])
@@ -144,6 +167,7 @@ def cross_validate(
             "fold": i + 1, "held_out": held, "scored_takes": len(scored), "frames": report["frames"],
             "training_takes": summary["takes"], "states": summary["states"],
             "trained_on": sorted({group[t.path] for t in training}),
+            "behaviours_trained_on": sorted({label[t.path] for t in training}),
             "model": report["overall"], "estimator": report["estimator"],
             "variants": {name: r["overall"] for name, r in report["variants"].items()},
             **{name: report["baselines"][name]["overall"] for name in BASELINES if name in report.get("baselines", {})},
@@ -160,18 +184,21 @@ def cross_validate(
 
     held_out = {g for i in run for g in fold_groups[i - 1]}
     people = sorted(held_out, key=lambda g: (len(g), g))
-    label = {p: _label(p, label_pattern) for p in ordered if group[p] in held_out}
-    behaviours = sorted(set(label.values()))
+    behaviours = sorted({label[p] for p in ordered if group[p] in held_out})
     overall = merged(lambda p: True)
     report = {
         "protocol": f"cross-validation by {by}",
         "folds": fold_reports,
         "overall": overall,
         "by_person": {g: merged(lambda p, g=g: group[p] == g) for g in people},
-        "by_behaviour": {b: merged(lambda p, b=b: label.get(p) == b) for b in behaviours},
+        "by_behaviour": {b: merged(lambda p, b=b: label[p] == b) for b in behaviours},
         "settings": {"by": by, "pattern": pattern or GROUPINGS[by], "folds": len(fold_groups), "folds_run": run, "noise": config.noise, "misalign_deg": config.misalign,
-                     "segment_frames": train_config.segment_frames, "corpus_weights": dict(train_config.corpus_weights)},
+                     "segment_frames": train_config.segment_frames, "corpus_weights": dict(train_config.corpus_weights),
+                     "hold_out_behaviour": hold_out_behaviour},
     }
+    if hold_out_behaviour is not None:
+        report["held_out_behaviour"] = _novelty(report["overall"], merged(lambda p: label[p] == hold_out_behaviour),
+                                                merged(lambda p: label[p] != hold_out_behaviour), hold_out_behaviour)
     if "knn_blend" in overall and overall["knn_blend"].get("mpjpe_cm"):
         report["gain_over_knn_blend_pct"] = round(100 * (1 - overall["model"]["mpjpe_cm"] / overall["knn_blend"]["mpjpe_cm"]), 1)
     return report

@@ -22,7 +22,9 @@ forward kinematics, the take's own skeleton:
   is ``jitter_truth``);
 - ``root_speed_error``: mean absolute error of the horizontal root speed, m/s;
 - ``phase_agreement``: share of the frames with a gait phase in the take's own
-  segmentation where the most probable phase is that phase;
+  segmentation where the most probable phase is that phase; ``phase_agreement_1f``
+  the same where it is the take's phase of this frame, the one before or the one
+  after (a phase boundary placed one frame off: a walking phase lasts 3 to 5);
 - ``confidence``: mean per-frame confidence; ``frames``.
 
 ``by_group`` splits ``mpjpe_cm`` by joint group (legs, spine and head, arms,
@@ -232,11 +234,19 @@ def score(take: TakeData, pred: Prediction, groups: dict[str, np.ndarray], hips:
         "by_group": {g: 100 * err[:, [col[int(j)] for j in idx if int(j) in col]].mean(axis=1).sum() for g, idx in groups.items()},
     }
     if pred.phases is not None:
-        gait = [(a, b) for a, b in zip(take.phase_names, pred.phases) if a is not None]
-        sums["phase_agreement"] = (sum(a == b for a, b in gait), len(gait))
+        sums.update(phase_sums(take.phase_names, pred.phases))
     if pred.confidence is not None:
         sums["confidence"] = float(pred.confidence.sum())
     return sums
+
+
+def phase_sums(truth: list, predicted: list) -> dict:
+    """``phase_agreement`` and ``phase_agreement_1f`` (module docstring) as
+    (frames agreeing, frames with a phase) of one take: ``truth`` per frame the
+    take's phase or None, ``predicted`` the most probable phase."""
+    gait = [t for t, a in enumerate(truth) if a is not None]
+    return {"phase_agreement": (sum(truth[t] == predicted[t] for t in gait), len(gait)),
+            "phase_agreement_1f": (sum(predicted[t] in truth[max(t - 1, 0) : t + 2] for t in gait), len(gait))}
 
 
 def merge(parts: list[dict]) -> dict:
@@ -248,7 +258,7 @@ def merge(parts: list[dict]) -> dict:
     for key in ("mpjpe_cm", "mpjpe_heading_cm", "angle_deg", "confidence"):
         if all(key in p for p in parts):
             out[key] = round(sum(p[key] for p in parts) / frames, 3)
-    for key in ("jitter", "jitter_truth", "root_speed_error", "phase_agreement"):
+    for key in ("jitter", "jitter_truth", "root_speed_error", "phase_agreement", "phase_agreement_1f"):
         if all(key in p for p in parts):
             num, den = sum(p[key][0] for p in parts), sum(p[key][1] for p in parts)
             out[key] = round(num / den, 4) if den else None

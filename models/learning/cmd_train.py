@@ -22,7 +22,7 @@ import shlex
 import sys
 from dataclasses import replace
 
-from gaitcast.argtypes import floor_window, segment_frames
+from gaitcast.argtypes import floor_window, non_negative_float, segment_frames
 from gaitcast.errors import ConfigError
 from gaitcast.models.learning.contacts import ContactThresholds
 from gaitcast.models.learning.network_training import NetworkConfig, network_config
@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--misalign", type=float, default=TrainConfig.misalign_deg, metavar="DEG", help="turn each take's virtual sensor this far about a random axis (mounting variety; default %(default)s)")
     p.add_argument("--segment-frames", type=segment_frames, default=TrainConfig.segment_frames, help="segment budget: about this many 30 Hz frames of phase segments, shared by the corpora (default %(default)s: on the CMU corpus about 64k states, a file of about 15 MB)")
     p.add_argument("--anti-alias", type=float, default=ANTI_ALIAS_HZ, metavar="HZ", help="cutoff of the low-pass before the 30 Hz bins, in training and in the daemon (default %(default)s; 0: none, as models before 2026-12-20)")
+    p.add_argument("--motion-cutoff", type=non_negative_float, default=TrainConfig.motion_cutoff_hz, metavar="HZ", help="low-pass the sensor's path in the mocap at this cutoff before the virtual sensor is synthesised (default %(default)s; 0: not, as models before 2026-12-20)")
     p.add_argument("--floor-window", type=floor_window, default=ContactThresholds.floor_window, metavar="S", help="seconds around each frame in which a foot point's floor level is taken for the contacts (default %(default)s; 0: the whole take, as models before 2026-12-20)")
     p.add_argument("--corpus-weight", action="append", default=[], metavar="NAME=W", help="a corpus' share of the budget (repeatable; corpora not named weigh 1): bandai-namco-2, cmu, other")
     p.add_argument("--learned", action="store_true", help="train the learned estimator too, into the same file (needs gaitcast[train]: JAX and optax)")
@@ -71,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     segmentation = replace(TrainConfig.segmentation, contacts=replace(TrainConfig.segmentation.contacts, floor_window=args.floor_window))
     command = "gaitcast train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[2:]))
     # No re-wrapping here: a bad take is train's DataError (65), as in every command that reads BVH.
-    model, summary = train(paths, TrainConfig(holdout=args.holdout, seed=args.seed, misalign_deg=args.misalign, sensor=args.sensor, features=features, segmentation=segmentation,
+    model, summary = train(paths, TrainConfig(holdout=args.holdout, seed=args.seed, misalign_deg=args.misalign, sensor=args.sensor, motion_cutoff_hz=args.motion_cutoff,
+                                           features=features, segmentation=segmentation,
                                            segment_frames=args.segment_frames, corpus_weights=tuple(weights), network=network), command=command, show_progress=not args.json)
     digest = model.save(args.output)
     summary.update(model=args.output, sha256=digest, size_mb=round(os.path.getsize(args.output) / 2**20, 2), licence=model.meta["licence"])

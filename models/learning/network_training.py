@@ -34,7 +34,7 @@ from gaitcast.models import quat
 from gaitcast.models.learning.segmentation import PHASES
 from gaitcast.models.motion import canonical
 from gaitcast.models.progress import progress
-from gaitcast.models.runtime.network import HEAD, LAYERS, PREFIX, WEIGHTS, OutputLayout
+from gaitcast.models.runtime.network import HEAD, LAYERS, PREFIX, WEIGHTS, Network, OutputLayout
 from gaitcast.models.runtime.reconstructor import PoseColumns
 
 
@@ -59,6 +59,11 @@ class NetworkConfig:
     misalign_deg, gyro_bias, accel_scale : float
         Augmentation: the largest mount rotation, the gyro bias's standard
         deviation (rad/s), the accelerometer scale error's (fraction).
+    axial_sign : bool
+        Augmentation: the rate about the shin's own axis (``gyro_y``) with a sign
+        drawn per window. Motion-capture solvers disagree on the shank's axial
+        rotation (Bandai's runs opposite to CMU's); off by default (not measured
+        on a protocol yet).
     """
 
     hidden: int = 128
@@ -71,6 +76,7 @@ class NetworkConfig:
     misalign_deg: float = 8.0
     gyro_bias: float = 0.02
     accel_scale: float = 0.02
+    axial_sign: bool = False
     w_position: float = 1.0
     w_velocity: float = 2.0
     w_rotation: float = 0.02
@@ -228,8 +234,12 @@ def build_functions(jax, layout: OutputLayout):
     return forward, to_matrix, fk
 
 
-def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), show_progress: bool = True) -> tuple[dict, dict]:
+def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), show_progress: bool = True, calibration: list | None = None) -> tuple[dict, dict]:
     """Train the learned estimator on prepared takes for ``model``'s layout.
+
+    ``calibration``: takes held out of training (the model's validation takes) on
+    which the novelty statistics' distances are calibrated (:func:`novelty_arrays`;
+    none: the training takes).
 
     Returns
     -------
@@ -306,9 +316,30 @@ def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), s
     arrays.update({PREFIX + name: p["head"][name.split("_")[1]] for name in HEAD})
     arrays.update({f"{PREFIX}y_mean": y_mean, f"{PREFIX}y_std": y_std, f"{PREFIX}out_mean": out_mean, f"{PREFIX}out_std": out_std})
     arrays = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in arrays.items()}
+    inputs, phases = data.y.shape[1], len(model.meta["phases"])
+    arrays.update(novelty_arrays(Network(arrays, inputs, joints, phases), takes, calibration or takes))
     summary = {"config": asdict(config), "frames": int(len(data.y)), "seconds": round(time.perf_counter() - started, 1),
-               "first": history[0], "last": history[-1]}
+               "first": history[0], "last": history[-1], "novelty_calibration_takes": len(calibration or takes)}
     return arrays, summary
+
+
+def novelty_arrays(net: Network, takes: list, calibration: list, levels: int = 1001, ridge: float = 1e-3) -> dict:
+    """The familiarity's statistics (:data:`gaitcast.models.runtime.network.NOVELTY`):
+    the mean and a whitening matrix of the network's top-layer state over the
+    training takes' frames (covariance plus ``ridge`` times its mean variance on the
+    diagonal: saturated units have almost none), and the quantiles of the squared
+    distances on the ``calibration`` takes' frames (held out of training, so the
+    scale is that of known motion the network did not fit)."""
+    states = np.concatenate([net.hidden_states(t.y) for t in takes])
+    mean = states.mean(axis=0)
+    cov = np.cov(states, rowvar=False)
+    cov[np.diag_indices_from(cov)] += ridge * np.trace(cov) / len(cov)
+    e, v = np.linalg.eigh(cov)
+    whiten = (v / np.sqrt(e)).T  # |whiten (h - mean)|^2 = (h - mean)^T cov^-1 (h - mean)
+    z = (np.concatenate([net.hidden_states(t.y) for t in calibration]) - mean) @ whiten.T
+    levels_d2 = np.quantile(np.sum(z * z, axis=1), np.linspace(0.0, 1.0, levels))
+    return {f"{PREFIX}novelty_mean": mean.astype(np.float32), f"{PREFIX}novelty_whiten": whiten.astype(np.float32),
+            f"{PREFIX}novelty_levels": levels_d2.astype(np.float32)}
 
 
 def augment(y: np.ndarray, rng: np.random.Generator, config: NetworkConfig) -> np.ndarray:
@@ -327,4 +358,6 @@ def augment(y: np.ndarray, rng: np.random.Generator, config: NetworkConfig) -> n
         out[..., 3 * k : 3 * k + 3] = np.einsum("bij,tbj->tbi", m, y[..., 3 * k : 3 * k + 3])
     out[..., 0:3] *= (1.0 + config.accel_scale * rng.normal(size=(b, 1))).astype(np.float32)
     out[..., 3:6] += (config.gyro_bias * rng.normal(size=(b, 3))).astype(np.float32)
+    if config.axial_sign:
+        out[..., 4] *= rng.choice(np.array([-1.0, 1.0], dtype=np.float32), size=b)
     return out

@@ -68,6 +68,12 @@ ANTI_ALIAS_HZ = 8.0
 slowest corpus (12 Hz at CMU's 24 fps), so that every source and a real 200 Hz
 sensor give the model the same band; order 2 keeps its delay under a frame
 (28 ms). Fixed from the corpora's rates, not fitted to any result."""
+MOTION_CUTOFF_HZ = 6.0
+"""The virtual sensor of new models sees the mocap's motion below this, Hz
+(:func:`gaitcast.models.sensor.virtual_imu.smooth_path`): the cutoff biomechanics
+uses for gait kinematics (Winter 2009), fixed before any result. CMU's walking
+shin accelerates 1.4 times as much as Bandai's at the same speed without it (1.16
+times with it): jitter, not motion."""
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,7 @@ class TrainConfig:
     noise: str = "low"
     sensor: str = "realistic"  # the virtual sensor: "realistic", or "ideal" (NoiseModel.level)
     misalign_deg: float = 6.0  # each take's sensor turned this far about its own random axis (mounting variety)
+    motion_cutoff_hz: float = MOTION_CUTOFF_HZ  # the sensor's path low-passed before synthesis (0: not)
     features: ImuFeatureConfig = ImuFeatureConfig(gravity_direction=True, anti_alias_hz=ANTI_ALIAS_HZ)
     placement: SensorPlacement = SensorPlacement()
     segmentation: SegmentationConfig = SegmentationConfig()
@@ -101,6 +108,7 @@ class TrainConfig:
             noise=sensor.get("training_noise", "low"),
             sensor=sensor.get("training_sensor", "ideal"),
             misalign_deg=float(sensor.get("training_noise_parameters", {}).get("misalign_deg", 0.0)),
+            motion_cutoff_hz=float(sensor.get("motion_cutoff_hz", 0.0)),
             features=ImuFeatureConfig(
                 gravity_direction=bool(meta["imu_features"].get("gravity_direction", False)),
                 anti_alias_hz=float(meta["imu_features"].get("anti_alias_hz", 0.0)),
@@ -156,7 +164,7 @@ def take_signals(motion: Motion, joint_map: JointMap, config: TrainConfig, noise
     ``noise``, decimated to 30 Hz), the sensor's yaw and the segmentation of a take."""
     pf = pose_features(motion, joint_map)
     n = len(pf.heading)
-    stream = synthesize_imu(motion, joint_map=joint_map, placement=config.placement, noise=noise, rate=config.native_rate)
+    stream = synthesize_imu(motion, joint_map=joint_map, placement=config.placement, noise=noise, rate=config.native_rate, motion_cutoff_hz=config.motion_cutoff_hz)
     _, y = imu_features(stream, config.features, n_frames=n)
     seg = segment_motion(motion, joint_map, config.segmentation)
     yaw = stream_yaw(stream, n, config=config.features)
@@ -304,6 +312,7 @@ def build_model(takes: list[Take], config: TrainConfig, transitions: Transitions
             "native_rate_hz": config.native_rate,
             "training_noise": config.noise,
             "training_sensor": config.sensor,
+            "motion_cutoff_hz": config.motion_cutoff_hz,
             "training_noise_parameters": asdict(NoiseModel.level(config.noise, misalign_deg=config.misalign_deg, sensor=config.sensor)),
         },
         "joint_map": {"scheme": "canonical", "parts": dict(canonical.CANONICAL_PARTS)},
@@ -507,7 +516,7 @@ def fit(prepared: list[Take], config: TrainConfig, command: str = "", show_progr
     if config.network is not None:
         from gaitcast.models.learning.network_training import train_network
 
-        net_arrays, summary["learned_estimator"] = train_network(all_takes, model, config.network, show_progress)
+        net_arrays, summary["learned_estimator"] = train_network(all_takes, model, config.network, show_progress, calibration=val_takes)
         model.arrays.update(net_arrays)
         model.meta["learned_estimator"] = summary["learned_estimator"]
     summary["seconds"] = round(time.perf_counter() - started, 1)

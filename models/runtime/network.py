@@ -19,6 +19,17 @@ GRU (the cuDNN/PyTorch convention, gates ordered r, z, n)::
 The head is ``W_2 relu(W_1 [h_1] + b_1) + b_2``. The output's layout is
 :class:`OutputLayout`. Each step writes into buffers allocated once; nothing is
 allocated per frame.
+
+The confidence is the head's own estimate of how near the pose is, times a
+**familiarity** when the model file carries the statistics of the top layer's
+state on known motion (``net_novelty_*``, from training): the squared Mahalanobis
+distance of ``h_1`` from the training states' mean (Lee et al. 2018: a network's
+features, not its outputs, tell known inputs from unknown ones), turned into the
+share of calibration frames (takes held out of training) lying further out; a
+frame in the outer :data:`FAMILIAR_SHARE` of them, or beyond all of them, loses
+confidence in proportion. A head trained to predict its own error has never seen
+a motion unlike its training's, so on one it can be confidently wrong; the
+distance cannot.
 """
 
 from __future__ import annotations
@@ -36,6 +47,12 @@ LAYERS = ("gru0", "gru1")
 WEIGHTS = ("w_i", "w_h", "b_i", "b_h")
 HEAD = ("head_w1", "head_b1", "head_w2", "head_b2")
 NORMS = ("y_mean", "y_std", "out_mean", "out_std")
+NOVELTY = ("novelty_mean", "novelty_whiten", "novelty_levels")
+"""Optional arrays (models from 2026-12-20 on): the top layer's mean state (H,), a
+whitening matrix (H, H) and the calibration distances' quantiles (L,), increasing."""
+FAMILIAR_SHARE = 0.05
+"""Frames further from the training states than all but this share of the
+calibration frames lose confidence in proportion (fixed a priori: a 5 % tail)."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +134,16 @@ def check_network(arrays: dict, inputs: int, joints: int, phases: int) -> None:
             raise ModelError(f"the learned estimator's {name} holds non-finite values")
     if np.any(a["y_std"] <= 0) or np.any(a["out_std"] <= 0):
         raise ModelError("the learned estimator's spreads must be positive")
+    present = [n for n in NOVELTY if PREFIX + n in arrays]
+    if present:
+        if len(present) < len(NOVELTY):
+            raise ModelError(f"the learned estimator's novelty statistics are incomplete: missing {', '.join(PREFIX + n for n in NOVELTY if n not in present)}")
+        nov = {n: np.asarray(arrays[PREFIX + n]) for n in NOVELTY}
+        levels = nov["novelty_levels"]
+        if nov["novelty_mean"].shape != (hidden,) or nov["novelty_whiten"].shape != (hidden, hidden) or levels.ndim != 1 or len(levels) < 2:
+            raise ModelError(f"the learned estimator's novelty statistics do not fit its {hidden} units")
+        if not all(np.all(np.isfinite(v)) for v in nov.values()) or np.any(np.diff(levels) < 0) or levels[0] < 0:
+            raise ModelError("the learned estimator's novelty levels must be finite, non-negative and increasing")
 
 
 @njit(cache=True)
@@ -214,9 +241,11 @@ class Network:
         A model file's arrays (the ``net_*`` ones are used).
     inputs, joints, phases : int
         The model's IMU features, canonical joints and phases (checked against the weights).
+    novelty : bool
+        Scale the confidence by the familiarity (if the arrays carry its statistics).
     """
 
-    def __init__(self, arrays: dict, inputs: int, joints: int, phases: int) -> None:
+    def __init__(self, arrays: dict, inputs: int, joints: int, phases: int, *, novelty: bool = True) -> None:
         check_network(arrays, inputs, joints, phases)
         f32 = lambda name: np.ascontiguousarray(arrays[PREFIX + name], dtype=np.float32)  # noqa: E731
         self.layers = [tuple(f32(f"{layer}_{w}") for w in WEIGHTS) for layer in LAYERS]
@@ -238,6 +267,11 @@ class Network:
         self._quats = np.zeros((joints, 4))
         self.out = np.zeros(self.layout.size)
         """The last step's raw output (:class:`OutputLayout`), root columns standardised."""
+        self.novelty = novelty and PREFIX + NOVELTY[0] in arrays
+        """Whether :meth:`pose`'s confidence includes the familiarity."""
+        if self.novelty:
+            self._nov_mean, self._nov_whiten, self._nov_levels = (np.asarray(arrays[PREFIX + n], dtype=np.float64) for n in NOVELTY)
+            self._nov_scratch = np.zeros(hidden)
 
     def reset(self) -> None:
         """Forget the past (a zero state)."""
@@ -257,8 +291,61 @@ class Network:
         at column ``root``, contacts and the sensor's yaw at theirs, and the phase
         posterior (P,); returns the confidence (:func:`pose_features`)."""
         lay = self.layout
-        return pose_features(self.out, lay.joints, lay.root, lay.contacts, lay.sensor_yaw, lay.confidence, lay.phase,
-                             self.out_mean, self.out_std, reference, self._quats, x, root, contacts, sensor_yaw, phase_posterior)
+        confidence = pose_features(self.out, lay.joints, lay.root, lay.contacts, lay.sensor_yaw, lay.confidence, lay.phase,
+                                   self.out_mean, self.out_std, reference, self._quats, x, root, contacts, sensor_yaw, phase_posterior)
+        if self.novelty:
+            confidence *= familiarity(self._h1, self._nov_mean, self._nov_whiten, self._nov_levels, FAMILIAR_SHARE, self._nov_scratch)
+        return confidence
+
+    def hidden_states(self, y: np.ndarray) -> np.ndarray:
+        """The top layer's state after each frame of a take ``y`` (F, D), from a
+        zero state: (F, H). For the novelty statistics (training), not the hot path."""
+        self.reset()
+        out = np.empty((len(y), self.hidden))
+        for t in range(len(y)):
+            self.step(y[t])
+            out[t] = self._h1
+        return out
+
+
+@njit(cache=True, fastmath=True)
+def novelty_distance(h: np.ndarray, mean: np.ndarray, whiten: np.ndarray, scratch: np.ndarray) -> float:
+    """``|whiten (h - mean)|^2``: the squared Mahalanobis distance of a state ``h``
+    (H,) from the known states; ``scratch`` (H,)."""
+    for i in range(h.shape[0]):
+        scratch[i] = h[i] - mean[i]
+    d2 = 0.0
+    for r in range(whiten.shape[0]):
+        acc = 0.0
+        for c in range(h.shape[0]):
+            acc += whiten[r, c] * scratch[c]
+        d2 += acc * acc
+    return d2
+
+
+@njit(cache=True)
+def familiarity(h: np.ndarray, mean: np.ndarray, whiten: np.ndarray, levels: np.ndarray, share: float, scratch: np.ndarray) -> float:
+    """How familiar a state ``h`` (H,) is, in [0, 1]: 1 unless its distance
+    (:func:`novelty_distance`) lies in the outer ``share`` of the calibration
+    frames' (``levels`` (L,): their quantiles at ``k / (L - 1)``), falling linearly
+    with the share further out to 0 beyond the furthest."""
+    d2 = novelty_distance(h, mean, whiten, scratch)
+    n = levels.shape[0]
+    if d2 <= levels[0]:
+        return 1.0
+    if d2 >= levels[n - 1]:
+        return 0.0
+    lo, hi = 0, n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if levels[mid] <= d2:
+            lo = mid
+        else:
+            hi = mid
+    span = levels[hi] - levels[lo]
+    frac = (d2 - levels[lo]) / span if span > 0.0 else 0.0
+    further = 1.0 - (lo + frac) / (n - 1)
+    return min(1.0, further / share)
 
 
 @njit(cache=True)

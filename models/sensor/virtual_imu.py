@@ -304,6 +304,23 @@ def segment_mount(motion: Motion, joint_map: JointMap, placement: SensorPlacemen
     return quat.from_matrix(np.stack((x, y, z), axis=-1))
 
 
+def smooth_path(point: np.ndarray, frame: np.ndarray, cutoff_hz: float, rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """A sensor's path low-passed, zero phase (second-order Butterworth run forwards
+    and backwards): positions ``point`` (F, 3) metres and orientations ``frame``
+    (F, 4) w-first, at ``rate`` Hz. The quaternions are filtered on one hemisphere
+    and renormalised (rotations this close together average like vectors)."""
+    from scipy.signal import butter, sosfiltfilt
+
+    sos = butter(2, cutoff_hz, fs=rate, output="sos")
+    if len(point) <= 3 * (2 * len(sos) + 1):  # too short for filtfilt's padding
+        return point, frame
+    q = frame.copy()
+    for t in range(1, len(q)):
+        if np.dot(q[t], q[t - 1]) < 0.0:
+            q[t] = -q[t]
+    return sosfiltfilt(sos, point, axis=0), quat.normalize(sosfiltfilt(sos, q, axis=0))
+
+
 def synthesize_imu(
     motion: Motion,
     *,
@@ -311,6 +328,7 @@ def synthesize_imu(
     placement: SensorPlacement = SensorPlacement(),
     noise: NoiseModel = NoiseModel(),
     rate: float = 200.0,
+    motion_cutoff_hz: float = 0.0,
 ) -> ImuStream:
     """Synthesise the native-rate IMU stream of a sensor on the body.
 
@@ -323,6 +341,14 @@ def synthesize_imu(
     placement, noise : see :class:`SensorPlacement`, :class:`NoiseModel`.
     rate : float
         Native sample rate, Hz (the 3-Space default in gaitcast is 200 Hz).
+    motion_cutoff_hz : float
+        Low-pass the sensor's path (its point and frame) at this cutoff, zero
+        phase, at the mocap rate before differentiating (0: not; at or above the
+        take's Nyquist frequency: not either). Optical capture's marker jitter, and
+        down-sampling without an anti-alias filter (as some corpora were), become
+        acceleration twice differentiated; biomechanics filters gait kinematics at
+        about 6 Hz for the same reason (Winter, *Biomechanics and Motor Control of
+        Human Movement*, 4th ed., 2009, ch. 2).
 
     Returns
     -------
@@ -350,6 +376,8 @@ def synthesize_imu(
     if noise.misalign_deg:
         mount = quat.multiply(mount, quat.from_axis_angle(axis, np.radians(noise.misalign_deg)))
     sensor = quat.multiply(anatomical, mount)
+    if 0.0 < motion_cutoff_hz < 0.5 / motion.frame_time:
+        point, sensor = smooth_path(point, sensor, motion_cutoff_hz, 1.0 / motion.frame_time)
 
     times = motion.times
     n = int(np.floor(motion.duration * rate + 1e-9)) + 1

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from gaitcast.errors import ConfigError
+from gaitcast.errors import ConfigError, DataError
 from gaitcast.models.evaluation.cross_validation import cross_validate
 from gaitcast.models.evaluation.scoring import EvalConfig
 from gaitcast.models.learning.network_training import NetworkConfig
@@ -39,6 +39,23 @@ def test_one_fold_run_alone_is_that_fold_of_the_whole(report, data_dir):
     assert fold["model"]["mpjpe_cm"] == pytest.approx(whole["variants"]["hmm"]["mpjpe_cm"], abs=1e-9)
     with pytest.raises(ConfigError, match="folds 1 to 2"):
         cross_validate(paths, "subjects", 2, only_folds=(3,))
+
+
+def test_a_behaviour_held_out_of_training_is_scored_and_its_confidence_compared(data_dir):
+    """--hold-out-behaviour: no fold's model is trained on it, the unseen people's
+    takes of it are scored, and the report sets its confidence beside the known
+    behaviours' on the same people."""
+    root = data_dir / "cmu-locomotion" / "locomotion"
+    paths = [str(p) for s in SUBJECTS for p in sorted((root / s).glob("*.bvh"))]
+    rep = cross_validate(paths, "subjects", 2, TrainConfig(segment_frames=20_000), EvalConfig(baselines=False), hold_out_behaviour="uneven ground")
+    assert all("uneven ground" not in f["behaviours_trained_on"] and "walk" in f["behaviours_trained_on"] for f in rep["folds"])
+    h = rep["held_out_behaviour"]
+    assert h["novel"]["frames"] == rep["by_behaviour"]["uneven ground"]["model"]["frames"] > 0
+    assert h["novel"]["frames"] + h["known"]["frames"] == rep["overall"]["model"]["frames"]
+    assert 0.0 <= h["novel"]["confidence"] <= 1.0 and h["confidence_lower_on_novel"] == (h["novel"]["confidence"] < h["known"]["confidence"])
+    assert rep["settings"]["hold_out_behaviour"] == "uneven ground"
+    with pytest.raises(DataError, match="no take has it"):
+        cross_validate(paths, "subjects", 2, hold_out_behaviour="moonwalk")
 
 
 def test_each_fold_scores_only_people_its_model_never_saw(report):

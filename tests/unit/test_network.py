@@ -14,7 +14,7 @@ from gaitcast.models.learning.hmm import HierarchicalModel
 from gaitcast.models.learning.network_training import NetworkConfig, build_functions, init_params, train_network
 from gaitcast.models.learning.training import TrainConfig, prepare_takes
 from gaitcast.models.motion.samples import resolve_bvh
-from gaitcast.models.runtime.network import LAYERS, Network, OutputLayout, gru_step, head, rot6d_to_quat
+from gaitcast.models.runtime.network import LAYERS, Network, OutputLayout, familiarity, gru_step, head, rot6d_to_quat
 from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig, available_estimators
 
 
@@ -179,6 +179,56 @@ def test_a_learned_step_allocates_no_arrays(learned_model, walk_and_run, step_al
     below the smallest array a mistake could make per step (a layer's gates, 3 kB)."""
     peak = step_allocation_peak(Reconstructor(learned_model[0], RuntimeConfig(estimator="learned")), walk_and_run[0].y)
     assert peak < 2048, f"{peak} bytes allocated at the peak of a step"
+
+
+def familiarity_reference(h: np.ndarray, mean: np.ndarray, whiten: np.ndarray, levels: np.ndarray, share: float) -> float:
+    """The familiarity from its definition: the share of calibration frames whose
+    squared distance exceeds this one's (levels are their quantiles), over ``share``, at most 1."""
+    d2 = float(np.sum((whiten @ (h - mean)) ** 2))
+    further = 1.0 - float(np.interp(d2, levels, np.linspace(0.0, 1.0, len(levels))))
+    return min(1.0, further / share)
+
+
+def test_familiarity_is_the_share_of_calibration_frames_further_out():
+    rng = np.random.default_rng(4)
+    n_h = 16
+    mean, whiten = rng.normal(size=n_h), rng.normal(size=(n_h, n_h)) / 4
+    calib = rng.normal(size=(5000, n_h)) + mean
+    levels = np.quantile(np.sum(((calib - mean) @ whiten.T) ** 2, axis=1), np.linspace(0, 1, 201))
+    scratch = np.zeros(n_h)
+    for scale in (0.1, 1.0, 1.5, 2.0, 10.0):
+        for _ in range(20):
+            h = mean + scale * rng.normal(size=n_h)
+            assert familiarity(h, mean, whiten, levels, 0.05, scratch) == pytest.approx(familiarity_reference(h, mean, whiten, levels, 0.05), abs=1e-9)
+    assert familiarity(mean, mean, whiten, levels, 0.05, scratch) == 1.0
+    assert familiarity(mean + 100.0, mean, whiten, levels, 0.05, scratch) == 0.0
+    inside = [familiarity(c, mean, whiten, levels, 0.05, scratch) for c in calib[:1000]]
+    assert abs(np.mean(np.array(inside) < 1.0) - 0.05) < 0.02  # the outer 5 % of known frames, and only they, lose confidence
+
+
+def test_the_confidence_falls_on_motion_unlike_the_training_takes(learned_model, walk_and_run, tmp_path):
+    """The familiarity (novelty statistics from training) leaves the confidence on
+    the training takes nearly as it is and takes it down on a sensor stream unlike
+    any of them (the same walk, its sensor turned upside down and shaken)."""
+    model, summary = learned_model
+    assert summary["novelty_calibration_takes"] == 2 and np.all(np.diff(model.arrays["net_novelty_levels"]) >= 0)
+    y = walk_and_run[0].y
+    strange = y.copy()
+    strange[:, :3] = -3.0 * y[:, [1, 2, 0]]
+    strange[:, 3:6] = 4.0 * y[:, 3:6]
+
+    def mean_confidence(frames, novelty):
+        rec = Reconstructor(model, RuntimeConfig(novelty=novelty))
+        return np.mean([rec.step(f, 0.0).confidence for f in frames])
+
+    known, odd = (mean_confidence(y, True), mean_confidence(y, False)), (mean_confidence(strange, True), mean_confidence(strange, False))
+    assert known[0] > 0.85 * known[1]
+    assert odd[0] < 0.5 * odd[1]
+    broken = copy.deepcopy(model)
+    del broken.arrays["net_novelty_whiten"]
+    broken.save(str(tmp_path / "broken.gcm"))
+    with pytest.raises(ModelError, match="novelty statistics are incomplete"):
+        HierarchicalModel.load(str(tmp_path / "broken.gcm"))
 
 
 def test_train_learned_writes_a_model_that_info_and_evaluate_use(tmp_path, fixtures):

@@ -175,3 +175,37 @@ def test_the_realistic_sensor_carries_an_ahrs_a_strap_and_biases():
     assert other.meta["placement"] != real.meta["placement"]
     with pytest.raises(ValueError, match="sensor model"):
         NoiseModel.level("low", sensor="perfect")
+
+
+def test_the_smoothed_path_keeps_gait_and_drops_jitter_without_lag():
+    """smooth_path at 6 Hz, 30 fps: a 1 Hz stride passes within 2 % and in phase,
+    10 Hz marker jitter is cut more than tenfold; orientations stay unit and a
+    quaternion's sign flips (the same rotation) change nothing."""
+    from gaitcast.models.sensor.virtual_imu import smooth_path
+
+    t = np.arange(300) / 30.0
+    stride = np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * t), 0 * t], axis=1)
+    jitter = 0.01 * np.stack([np.sin(2 * np.pi * 10 * t)] * 3, axis=1)
+    angle = 0.5 * np.sin(2 * np.pi * t) + 0.02 * np.sin(2 * np.pi * 10 * t)
+    frames = quat.from_axis_angle(np.array([1.0, 0.0, 0.0]), angle)
+    flipped = frames * np.where(np.arange(300) % 7 == 3, -1.0, 1.0)[:, None]
+    point, q = smooth_path(stride + jitter, flipped, 6.0, 30.0)
+    inner = slice(30, -30)  # away from the ends' padding
+    np.testing.assert_allclose(point[inner] - stride[inner], 0.0, atol=0.02 * 1.0)
+    assert np.abs(point[inner] - stride[inner]).max() < 0.1 * np.abs(jitter).max()
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
+    got = 2 * np.arctan2(q[:, 1], q[:, 0])
+    np.testing.assert_allclose(got[inner], 0.5 * np.sin(2 * np.pi * t[inner]), atol=0.01)
+
+
+def test_the_motion_cutoff_changes_only_the_sensor_and_is_off_by_default(fixtures):
+    from gaitcast.models.motion.retarget import load_take
+
+    motion = load_take(str(fixtures / "bandai_run.bvh")).motion
+    plain = synthesize_imu(motion)
+    smooth = synthesize_imu(motion, motion_cutoff_hz=6.0)
+    assert len(plain.accel) == len(smooth.accel)
+    assert smooth.accel.std(axis=0).sum() < plain.accel.std(axis=0).sum()  # jitter and impacts above 6 Hz gone
+    np.testing.assert_allclose(smooth.accel.mean(axis=0), plain.accel.mean(axis=0), atol=0.5)  # gravity stays
+    np.testing.assert_array_equal(synthesize_imu(motion, motion_cutoff_hz=0.0).accel, plain.accel)
+    np.testing.assert_array_equal(synthesize_imu(motion, motion_cutoff_hz=50.0).accel, plain.accel)  # above Nyquist: nothing to cut
