@@ -67,10 +67,9 @@ def _novelty(overall: dict, novel: dict, known: dict, behaviour: str) -> dict:
     """The model's confidence and error on a behaviour no model was trained on
     against those on the known behaviours (same unseen people)."""
     keys = ("frames", "mpjpe_cm", "confidence")
-    out = {"behaviour": behaviour, "novel": {k: novel["model"].get(k) for k in keys}, "known": {k: known["model"].get(k) for k in keys}}
-    for name in overall:
-        if name != "model" and "confidence" in novel.get(name, {}):
-            out[name] = {"novel": novel[name]["confidence"], "known": known[name]["confidence"]}
+    out = {"behaviour": behaviour, "novel": {k: novel.get("model", {}).get(k) for k in keys}, "known": {k: known.get("model", {}).get(k) for k in keys},
+           "variants": {name: {"novel": novel.get(name, {}).get("confidence"), "known": known.get(name, {}).get("confidence")}
+                        for name in overall if name != "model" and "confidence" in overall[name]}}
     if out["novel"]["confidence"] is not None and out["known"]["confidence"] is not None:
         out["confidence_lower_on_novel"] = out["novel"]["confidence"] < out["known"]["confidence"]
     return out
@@ -194,6 +193,7 @@ def cross_validate(
         "by_behaviour": {b: merged(lambda p, b=b: label[p] == b) for b in behaviours},
         "settings": {"by": by, "pattern": pattern or GROUPINGS[by], "folds": len(fold_groups), "folds_run": run, "noise": config.noise, "misalign_deg": config.misalign,
                      "segment_frames": train_config.segment_frames, "corpus_weights": dict(train_config.corpus_weights),
+                     "sensor": train_config.sensor, "motion_cutoff_hz": train_config.motion_cutoff_hz, "anti_alias_hz": train_config.features.anti_alias_hz,
                      "hold_out_behaviour": hold_out_behaviour},
     }
     if hold_out_behaviour is not None:

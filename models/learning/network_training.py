@@ -319,8 +319,20 @@ def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), s
     inputs, phases = data.y.shape[1], len(model.meta["phases"])
     arrays.update(novelty_arrays(Network(arrays, inputs, joints, phases), takes, calibration or takes))
     summary = {"config": asdict(config), "frames": int(len(data.y)), "seconds": round(time.perf_counter() - started, 1),
-               "first": history[0], "last": history[-1], "novelty_calibration_takes": len(calibration or takes)}
+               "first": history[0], "last": history[-1], "novelty_calibration_takes": len(calibration or takes),
+               "novelty_calibrated_on": "validation takes" if calibration else "training takes (no validation takes)"}
     return arrays, summary
+
+
+def hidden_states(net: Network, y: np.ndarray) -> np.ndarray:
+    """The network's top-layer state after each frame of a take ``y`` (F, D), from
+    a zero state: (F, H). Leaves ``net`` in the take's last state."""
+    net.reset()
+    out = np.empty((len(y), net.hidden))
+    for t in range(len(y)):
+        net.step(y[t])
+        out[t] = net.state[-1]
+    return out
 
 
 def novelty_arrays(net: Network, takes: list, calibration: list, levels: int = 1001, ridge: float = 1e-3) -> dict:
@@ -330,13 +342,13 @@ def novelty_arrays(net: Network, takes: list, calibration: list, levels: int = 1
     diagonal: saturated units have almost none), and the quantiles of the squared
     distances on the ``calibration`` takes' frames (held out of training, so the
     scale is that of known motion the network did not fit)."""
-    states = np.concatenate([net.hidden_states(t.y) for t in takes])
+    states = np.concatenate([hidden_states(net, t.y) for t in takes])
     mean = states.mean(axis=0)
     cov = np.cov(states, rowvar=False)
-    cov[np.diag_indices_from(cov)] += ridge * np.trace(cov) / len(cov)
+    cov[np.diag_indices_from(cov)] += ridge * np.trace(cov) / len(cov) + 1e-12  # a state that never moves: no division by zero
     e, v = np.linalg.eigh(cov)
     whiten = (v / np.sqrt(e)).T  # |whiten (h - mean)|^2 = (h - mean)^T cov^-1 (h - mean)
-    z = (np.concatenate([net.hidden_states(t.y) for t in calibration]) - mean) @ whiten.T
+    z = (np.concatenate([hidden_states(net, t.y) for t in calibration]) - mean) @ whiten.T
     levels_d2 = np.quantile(np.sum(z * z, axis=1), np.linspace(0.0, 1.0, levels))
     return {f"{PREFIX}novelty_mean": mean.astype(np.float32), f"{PREFIX}novelty_whiten": whiten.astype(np.float32),
             f"{PREFIX}novelty_levels": levels_d2.astype(np.float32)}

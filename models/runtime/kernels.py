@@ -1,7 +1,8 @@
 """Numba kernels of the runtime forward pass (method.md sections 7 and 8).
 
-Hand-written because they are the hot path: one call per 30 Hz frame over every
-state of the model. They see only flat contiguous arrays and write into buffers
+Hand-written because they are the hot path: one call per 30 Hz frame, over every
+state of the model (the dense step) or over the segment starts and the states
+holding mass (the sparse step, the default). They see only flat contiguous arrays and write into buffers
 the caller allocated once (:class:`gaitcast.models.runtime.reconstructor.Reconstructor`); none
 allocates. Each has a pure-numpy reference (:func:`gaitcast.models.learning.hmm.forward_step`,
 the others in ``tests/unit/test_kernels.py``) that the tests compare it with on random models.

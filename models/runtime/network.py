@@ -142,8 +142,11 @@ def check_network(arrays: dict, inputs: int, joints: int, phases: int) -> None:
         levels = nov["novelty_levels"]
         if nov["novelty_mean"].shape != (hidden,) or nov["novelty_whiten"].shape != (hidden, hidden) or levels.ndim != 1 or len(levels) < 2:
             raise ModelError(f"the learned estimator's novelty statistics do not fit its {hidden} units")
-        if not all(np.all(np.isfinite(v)) for v in nov.values()) or np.any(np.diff(levels) < 0) or levels[0] < 0:
-            raise ModelError("the learned estimator's novelty levels must be finite, non-negative and increasing")
+        for name, v in nov.items():
+            if not np.all(np.isfinite(v)):
+                raise ModelError(f"the learned estimator's {name} holds non-finite values")
+        if np.any(np.diff(levels) < 0) or levels[0] < 0:
+            raise ModelError("the learned estimator's novelty levels must be non-negative and increasing")
 
 
 @njit(cache=True)
@@ -296,16 +299,6 @@ class Network:
         if self.novelty:
             confidence *= familiarity(self._h1, self._nov_mean, self._nov_whiten, self._nov_levels, FAMILIAR_SHARE, self._nov_scratch)
         return confidence
-
-    def hidden_states(self, y: np.ndarray) -> np.ndarray:
-        """The top layer's state after each frame of a take ``y`` (F, D), from a
-        zero state: (F, H). For the novelty statistics (training), not the hot path."""
-        self.reset()
-        out = np.empty((len(y), self.hidden))
-        for t in range(len(y)):
-            self.step(y[t])
-            out[t] = self._h1
-        return out
 
 
 @njit(cache=True, fastmath=True)

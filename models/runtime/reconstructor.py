@@ -611,7 +611,7 @@ class Reconstructor:
             self._sparse_templates = self._templates[layout.order]
             self._sparse_row = self._state_q[layout.order]
             if not config.reactive:
-                self._templates = self._templates[:0]  # model-order templates only for the reactive loop's interpolated model
+                self._templates = np.empty((0, d), dtype=np.float32)  # model-order templates only for the reactive loop's interpolated model (a slice would keep them)
             self._active = np.zeros(s, dtype=np.int64)
             self._touched = np.zeros(s, dtype=np.int64)
             self._counts = np.zeros(2, dtype=np.int64)

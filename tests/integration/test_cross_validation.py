@@ -53,7 +53,7 @@ def test_a_behaviour_held_out_of_training_is_scored_and_its_confidence_compared(
     assert h["novel"]["frames"] == rep["by_behaviour"]["uneven ground"]["model"]["frames"] > 0
     assert h["novel"]["frames"] + h["known"]["frames"] == rep["overall"]["model"]["frames"]
     assert 0.0 <= h["novel"]["confidence"] <= 1.0 and h["confidence_lower_on_novel"] == (h["novel"]["confidence"] < h["known"]["confidence"])
-    assert rep["settings"]["hold_out_behaviour"] == "uneven ground"
+    assert rep["settings"]["hold_out_behaviour"] == "uneven ground" and "hmm" in h["variants"]
     with pytest.raises(DataError, match="no take has it"):
         cross_validate(paths, "subjects", 2, hold_out_behaviour="moonwalk")
 

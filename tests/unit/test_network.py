@@ -11,7 +11,7 @@ import pytest
 from gaitcast.errors import ModelError
 from gaitcast.models import quat
 from gaitcast.models.learning.hmm import HierarchicalModel
-from gaitcast.models.learning.network_training import NetworkConfig, build_functions, init_params, train_network
+from gaitcast.models.learning.network_training import NetworkConfig, augment, build_functions, init_params, novelty_arrays, train_network
 from gaitcast.models.learning.training import TrainConfig, prepare_takes
 from gaitcast.models.motion.samples import resolve_bvh
 from gaitcast.models.runtime.network import LAYERS, Network, OutputLayout, familiarity, gru_step, head, rot6d_to_quat
@@ -211,7 +211,12 @@ def test_the_confidence_falls_on_motion_unlike_the_training_takes(learned_model,
     the training takes nearly as it is and takes it down on a sensor stream unlike
     any of them (the same walk, its sensor turned upside down and shaken)."""
     model, summary = learned_model
-    assert summary["novelty_calibration_takes"] == 2 and np.all(np.diff(model.arrays["net_novelty_levels"]) >= 0)
+    assert summary["novelty_calibration_takes"] == 2 and summary["novelty_calibrated_on"].startswith("training takes")  # no validation takes here
+    assert np.all(np.diff(model.arrays["net_novelty_levels"]) >= 0)
+    net = Network(model.arrays, walk_and_run[0].y.shape[1], int(model.meta["pose_features"]["rotations"]) // 4, len(model.meta["phases"]))
+    on_run = novelty_arrays(net, walk_and_run, walk_and_run[1:])  # calibrated on one take: the same states, other levels
+    np.testing.assert_allclose(on_run["net_novelty_mean"], model.arrays["net_novelty_mean"], atol=1e-6)
+    assert not np.allclose(on_run["net_novelty_levels"], model.arrays["net_novelty_levels"])
     y = walk_and_run[0].y
     strange = y.copy()
     strange[:, :3] = -3.0 * y[:, [1, 2, 0]]
@@ -260,3 +265,15 @@ def test_train_learned_writes_a_model_that_info_and_evaluate_use(tmp_path, fixtu
         failed = run(*args)
         assert failed.returncode == 78 and "Traceback" not in failed.stderr, (bad, failed.stderr)
     assert run("train", "--bvh", *takes, "--learned", "--network-steps", "0", "-o", str(tmp_path / "x.gcm")).returncode == 78
+
+
+def test_the_axial_sign_augmentation_flips_only_the_rate_about_the_shin():
+    rng = np.random.default_rng(5)
+    y = rng.normal(size=(20, 64, 9)).astype(np.float32)
+    plain = NetworkConfig(misalign_deg=0.0, gyro_bias=0.0, accel_scale=0.0)
+    np.testing.assert_array_equal(augment(y, np.random.default_rng(0), plain), y)
+    out = augment(y, np.random.default_rng(0), NetworkConfig(misalign_deg=0.0, gyro_bias=0.0, accel_scale=0.0, axial_sign=True))
+    np.testing.assert_array_equal(np.delete(out, 4, axis=2), np.delete(y, 4, axis=2))
+    sign = out[:, :, 4] / y[:, :, 4]
+    np.testing.assert_allclose(np.abs(sign), 1.0)
+    assert np.all(sign == sign[:1]) and 0 < np.mean(sign[0] > 0) < 1  # one sign per window, both drawn

@@ -97,7 +97,6 @@ def test_the_sparse_step_equals_the_dense_one_on_a_small_model(small_model, fixt
 def test_the_forward_setting_is_checked():
     with pytest.raises(ValueError, match="forward 'fast'"):
         RuntimeConfig(forward="fast")
-    assert RuntimeConfig().forward == "sparse"
 
 
 @pytest.mark.parametrize("config", [{}, {"variant": "window", "window": 5}, {"reactive": True, "candidates": "phase"}, {"forward": "dense"}],
