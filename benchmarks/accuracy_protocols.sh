@@ -34,10 +34,10 @@ THIRD=$(ls "$B"/*.bvh | awk 'NR % 3 == 1')
 "$G" evaluate --model default --bvh $THIRD --train-dir "$C" --label "$LABEL" --json > "$OUT/cmu_to_bandai.json"
 "$G" evaluate --model default --bvh $THIRD --label "$LABEL" --json --no-baselines --sensor ideal > "$OUT/cmu_to_bandai_ideal.json"
 "$G" evaluate --model default --bvh $THIRD --label "$LABEL" --json --no-baselines --noise high --misalign 10 > "$OUT/cmu_to_bandai_noise.json"
-for without in "--sensor ideal" "--anti-alias 0" "--floor-window 0" "--motion-cutoff 0"; do
-    name=$(echo "$without" | tr -cd 'a-z0-9')
-    "$G" train --bvh "$C" --learned $without -o "$OUT/without_$name.gcm" --json > "$OUT/without_${name}_train.json"
-    "$G" evaluate --model "$OUT/without_$name.gcm" --bvh $THIRD --label "$LABEL" --json --no-baselines > "$OUT/cmu_to_bandai_without_$name.json"
+for change in "--sensor ideal" "--anti-alias 0" "--floor-window 0" "--motion-cutoff 6"; do
+    name=$(echo "$change" | tr -cd 'a-z0-9')
+    "$G" train --bvh "$C" --learned $change -o "$OUT/changed_$name.gcm" --json > "$OUT/changed_${name}_train.json"
+    "$G" evaluate --model "$OUT/changed_$name.gcm" --bvh $THIRD --label "$LABEL" --json --no-baselines > "$OUT/cmu_to_bandai_changed_$name.json"
 done
 # Within the Bandai session, by style (its three actors are not labelled): train on
 # four styles, score on two (youthful, the third, chose the runtime's defaults).

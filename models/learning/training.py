@@ -68,12 +68,12 @@ ANTI_ALIAS_HZ = 8.0
 slowest corpus (12 Hz at CMU's 24 fps), so that every source and a real 200 Hz
 sensor give the model the same band; order 2 keeps its delay under a frame
 (28 ms). Fixed from the corpora's rates, not fitted to any result."""
-MOTION_CUTOFF_HZ = 6.0
-"""The virtual sensor of new models sees the mocap's motion below this, Hz
-(:func:`gaitcast.models.sensor.virtual_imu.smooth_path`): the cutoff biomechanics
-uses for gait kinematics (Winter 2009), fixed before any result. CMU's walking
-shin accelerates 1.4 times as much as Bandai's at the same speed without it (1.16
-times with it): jitter, not motion."""
+MOTION_CUTOFF_HZ = 0.0
+"""The low-pass of the sensor's path before synthesis, Hz (0: none;
+:func:`gaitcast.models.sensor.virtual_imu.smooth_path`). 6 Hz (biomechanics' cutoff
+for walking kinematics) was measured on 2026-12-20: no better on CMU people held
+out (7.60 against 7.63 cm, smoother), worse on Bandai (7.80 against 7.56; running
+10.1 against 9.5): off by default, ``gaitcast train --motion-cutoff`` to use it."""
 
 
 @dataclass(frozen=True)

@@ -50,7 +50,7 @@ def test_the_default_model_runs_its_learned_estimator_and_bandai_nc_the_hmm():
 def test_a_model_made_before_the_filter_and_the_local_floor_keeps_its_ways():
     """bandai-nc (2026-12-17) names neither an anti-alias filter nor a floor window:
     it runs and is evaluated as it was made (no filter, the whole take's floor level,
-    the ideal sensor); the default of 2026-12-20 names all three, and the motion cutoff."""
+    the ideal sensor); the default of 2026-12-20 names all three (and no motion cutoff)."""
     from gaitcast.models.learning.hmm import HierarchicalModel
     from gaitcast.models.learning.training import TrainConfig
 
@@ -62,4 +62,4 @@ def test_a_model_made_before_the_filter_and_the_local_floor_keeps_its_ways():
     default = HierarchicalModel.load(resolve_model("default"))
     new = TrainConfig.of_model(default)
     assert "net_novelty_levels" in default.arrays and "net_novelty_levels" not in nc.arrays  # the familiarity: the default's confidence has it
-    assert new.features.anti_alias_hz == 8.0 and new.segmentation.contacts.floor_window == 2.0 and new.sensor == "realistic" and new.motion_cutoff_hz == 6.0
+    assert new.features.anti_alias_hz == 8.0 and new.segmentation.contacts.floor_window == 2.0 and new.sensor == "realistic" and new.motion_cutoff_hz == 0.0

@@ -143,10 +143,8 @@ def test_a_dropout_is_survived_and_followed_by_recovery(default_model, walk_and_
 @pytest.mark.parametrize("name", ["bandai-nc", "default"])
 def test_a_walk_to_run_change_mid_stride_is_followed_within_half_a_second(name, walk_and_run):
     """On the bundled Bandai walk and run. ``bandai-nc`` knows that session and holds
-    the walk and the run; ``default`` (CMU only, little running in it) never saw this
-    person or session: it takes a third of the walk's frames for running (66 % walking
-    or turning, measured 2026-12-20), leaves walking in time and spreads the run over
-    run, jump and hop."""
+    the run; ``default`` (CMU only, little running in it) never saw this person or
+    session: it leaves walking in time but spreads the run over run, jump and hop."""
     model = HierarchicalModel.load(resolve_model(name))
     walk, run = walk_and_run
     # Cut the walk mid-stride (between two right heel strikes) and splice a run in.
@@ -166,11 +164,7 @@ def test_a_walk_to_run_change_mid_stride_is_followed_within_half_a_second(name, 
     # Walking before the cut, straight or turning: to a shin sensor a gentle turn
     # is much like a straight stride, and with take continuity the belief may stay
     # with one turning take's strides (README, "Reconstruction at runtime").
-    walking = [b in ("walk", "turn-left", "turn-right") for b in leading[:cut]]
-    if name == "bandai-nc":
-        assert sum(walking[-5:]) >= 4
-    else:  # a Bandai shank turns about its own axis against CMU's (README, "Where this stands"): some strides look like running
-        assert np.mean(walking[10:]) >= 0.5, leading[:cut]
+    assert sum(b in ("walk", "turn-left", "turn-right") for b in leading[cut - 5 : cut]) >= 4
     first_run = next(t for t in range(cut, len(y)) if leading[t] == "run")
     assert first_run - cut <= 15, f"run recognised {first_run - cut} frames after the change"
     # The fixture's complete running cycles end at its last run segment; after it the take slows.
@@ -356,9 +350,9 @@ def test_train_records_its_anti_alias_filter_and_floor_window(tmp_path, capsys):
     """--anti-alias 0 and --floor-window 0 make a model of before 2026-12-20's kind
     (and say so in the file); a cutoff the 200 Hz virtual sensor cannot carry is refused."""
     out = tmp_path / "old-kind.gcm"
-    assert cli(["train", "--bvh", "sample:walk", "--holdout", "0", "--anti-alias", "0", "--floor-window", "0", "--motion-cutoff", "0", "-o", str(out), "--json"]) == 0
+    assert cli(["train", "--bvh", "sample:walk", "--holdout", "0", "--anti-alias", "0", "--floor-window", "0", "--motion-cutoff", "6", "-o", str(out), "--json"]) == 0
     config = TrainConfig.of_model(HierarchicalModel.load(str(out)))
-    assert config.features.anti_alias_hz == 0.0 and config.segmentation.contacts.floor_window == 0.0 and config.motion_cutoff_hz == 0.0
+    assert config.features.anti_alias_hz == 0.0 and config.segmentation.contacts.floor_window == 0.0 and config.motion_cutoff_hz == 6.0  # not the default: recorded
     assert config.sensor == "realistic"  # the default since then
     assert cli(["train", "--bvh", "sample:walk", "--anti-alias", "150", "-o", str(tmp_path / "x.gcm")]) == 78
     assert "below 100 Hz" in capsys.readouterr().err
