@@ -54,8 +54,17 @@ def test_a_restarted_daemon_is_picked_up_transparently(emulator):
             before = list(sub.frames(timeout=10, count=15))
             assert daemon.stop() == 0
             daemon = Child("run", args)
-            after = list(sub.frames(timeout=20, count=15))
-            assert before[0].session != after[0].session and sub.counters.restarts == 1
+            # What the first daemon sent while it stopped is still queued here: its
+            # frames come first, in order, then the new session's.
+            after = []
+            for frame in sub.frames(timeout=20):
+                if frame.session != before[0].session:
+                    after.append(frame)
+                    if len(after) == 15:
+                        break
+                else:
+                    assert not after, "a frame of the old session after the new one's"
+            assert len(after) == 15 and sub.counters.restarts == 1
             assert sub.counters.missed == 0  # a new session is a new sequence, not a gap
     finally:
         daemon.stop()
