@@ -89,10 +89,13 @@ def test_sigterm_stops_within_a_second_with_exit_0(stack):
 
 
 def test_sensor_unplugged_and_back_the_daemon_keeps_publishing(stack):
-    s = stack(emulator_args=("--vanish-after", "3", "--vanish-for", "2"))
+    # Unplugged 8 s after the emulator starts: after the daemon is streaming, even
+    # when its kernels compile from an empty numba cache (about 3 s here, as in
+    # CI's wheel pass), else it connects after the sensor is back and sees no fault.
+    s = stack(emulator_args=("--vanish-after", "8", "--vanish-for", "2"))
     states, poses = [], []
     with Subscriber(s.endpoint) as sub:
-        deadline = time.monotonic() + 25
+        deadline = time.monotonic() + 35
         while time.monotonic() < deadline and not (len(poses) > 60 and poses[-1].fields["epoch"] >= 1):
             out = sub.receive(timeout=0.5)
             if isinstance(out, PoseFrame):

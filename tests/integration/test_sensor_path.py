@@ -155,9 +155,9 @@ def test_the_daemon_logs_the_open_error_while_down_and_not_once_streaming_again(
     stale error."""
     from gaitcast.clients.subscriber import PoseFrame, Subscriber
 
-    s = stack(emulator_args=("--vanish-after", "3", "--vanish-for", "2"))
+    s = stack(emulator_args=("--vanish-after", "8", "--vanish-for", "2"))  # after a cold start (test_daemon's twin)
     with Subscriber(s.endpoint) as sub:
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 35
         while True:
             assert time.monotonic() < deadline, "no pose after the sensor came back"
             out = sub.receive(timeout=0.5)
