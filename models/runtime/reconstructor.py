@@ -599,7 +599,8 @@ class Reconstructor:
         self._group_flow = np.zeros(len(plan.per_group))
         self._segment_mass = np.empty(g)
         self._segment_best = np.empty(g, dtype=np.int64)
-        self._sparse = config.forward == "sparse"
+        # The learned estimator never runs the forward pass: no tables for it.
+        self._sparse = config.forward == "sparse" and resolve_estimator(model, config.estimator) == "hmm"
         if self._sparse:
             # The sparse step's arrays are in its order of the states (starts
             # first: SparseLayout), _alpha, _pred, _z and _segment_best included;
