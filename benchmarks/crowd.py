@@ -10,10 +10,13 @@ and this process subscribes to ``gaitcast/`` at the broker. Reported:
 - per daemon: CPU (user + system time over the window / wall time, % of one core)
   and memory (RSS; PSS, the share of pages shared between the daemons, which is
   what N daemons cost together divided by N; USS, its private pages);
-- timing: the jitter of ``t_capture_ns`` against each daemon's ideal 30 Hz grid
-  (a line fitted to t_capture over seq), i.e. how well a client can align frames of
-  different pedestrians by their host timestamps, on one clock; across PCs add the
-  offset between their clocks (NTP on a LAN: about 0.1 to 1 ms; PTP: microseconds).
+- timing: the jitter of ``t_sample_ns`` (each frame's instant through its daemon's
+  sensor-clock map) against each daemon's ideal 30 Hz grid (a line fitted to it
+  over seq), i.e. how well a client can align frames of different pedestrians by
+  their host timestamps, on one clock; across PCs add the offset between their
+  clocks (NTP on a LAN: about 0.1 to 1 ms; PTP: microseconds). Beside it the same
+  for ``t_capture_ns`` (the arrival of the sample completing each frame), which
+  carries the host's scheduling delays.
 
 Not a test: the numbers go into the closing note of the operations issue.
 """
@@ -82,7 +85,7 @@ def main() -> None:
             while time.monotonic() - t0 < args.seconds:
                 out = sub.receive(timeout=0.5)
                 if isinstance(out, PoseFrame):
-                    frames.setdefault(out.subject, []).append((out.seq, int(out.fields["t_capture_ns"])))
+                    frames.setdefault(out.subject, []).append((out.seq, int(out.fields["t_capture_ns"]), int(out.fields["t_sample_ns"])))
             wall = time.monotonic() - t0
             cpu = {pid: (cpu_seconds(pid) - c) / wall * 100 for pid, c in cpu0.items()}
             missed_by_client = sub.counters.missed
@@ -91,15 +94,15 @@ def main() -> None:
         for c in reversed(children):
             c.stop()
     subjects = {}
-    jitter = []
+    jitter: dict[str, list[np.ndarray]] = {"capture": [], "sample": []}
     for subject, got in sorted(frames.items()):
-        seq = np.array([s for s, _ in got], dtype=float)
-        t = np.array([c for _, c in got], dtype=float) / 1e6
-        fit = np.polyval(np.polyfit(seq, t, 1), seq)
-        jitter.append(t - fit)
+        seq = np.array([s for s, _, _ in got], dtype=float)
+        for name, column in (("capture", 1), ("sample", 2)):
+            t = np.array([g[column] for g in got], dtype=float) / 1e6
+            jitter[name].append(t - np.polyval(np.polyfit(seq, t, 1), seq))
         subjects[subject] = {"frames": len(got), "rate_hz": round((len(got) - 1) / ((t[-1] - t[0]) / 1e3), 2),
                              "missed": int(seq[-1] - seq[0] + 1 - len(seq))}
-    j = np.abs(np.concatenate(jitter)) if jitter else np.zeros(1)
+    j = {name: np.abs(np.concatenate(parts)) if parts else np.zeros(1) for name, parts in jitter.items()}
     report = {
         "daemons": args.daemons, "seconds": args.seconds, "native_rate_hz": args.rate, "start_up_s": round(started_s, 1),
         "subjects_received": len(subjects), "missed_total": sum(s["missed"] for s in subjects.values()), "missed_by_client": missed_by_client,
@@ -110,8 +113,10 @@ def main() -> None:
         "rss_mb_per_daemon_mean": round(float(np.mean([m["rss"] for m in memory])), 1),
         "pss_mb_per_daemon_mean": round(float(np.mean([m["pss"] for m in memory])), 1),
         "uss_mb_per_daemon_mean": round(float(np.mean([m["uss"] for m in memory])), 1),
-        "capture_jitter_ms_p50": round(float(np.percentile(j, 50)), 3),
-        "capture_jitter_ms_p99": round(float(np.percentile(j, 99)), 3),
+        "capture_jitter_ms_p50": round(float(np.percentile(j["capture"], 50)), 3),
+        "capture_jitter_ms_p99": round(float(np.percentile(j["capture"], 99)), 3),
+        "sample_jitter_ms_p50": round(float(np.percentile(j["sample"], 50)), 3),
+        "sample_jitter_ms_p99": round(float(np.percentile(j["sample"], 99)), 3),
         "subjects": subjects,
     }
     if args.json:

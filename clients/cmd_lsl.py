@@ -8,8 +8,9 @@ world, Y up), heading (rad), gait phase index (-1: none), confidence, and the le
 and right foot contact probabilities. Channel labels, types and units, the skeleton,
 the phase names, the conventions, the model's hash and licence are in the stream's
 description (XDF's MoCap meta-data; ``gaitcast.clients.lsl_outlet`` says where it
-deviates). Each sample is stamped with the frame's capture time on LSL's clock
-(exact on the daemon's host; from another PC as good as NTP keeps the clocks).
+deviates). Each sample is stamped with the frame's instant (``t_sample_ns``: the
+sensor's clock mapped onto the daemon host's) on LSL's clock (exact on the
+daemon's host; from another PC as good as NTP keeps the clocks).
 
 A subject's outlet is made when its ``meta`` names its sensor (or at its first pose
 if the daemon never does) and lives as long as this command: a restarted daemon (a
@@ -140,11 +141,13 @@ class Bridge:
         if self.subjects is not None and frame.subject not in self.subjects:
             return
         out = self._current(frame.subject, frame.skeleton.meta, at_pose=True)
-        t_ns = int(frame.fields["t_capture_ns"])
-        ts = self.clock(t_ns) if t_ns > 0 else self._pylsl.local_clock()  # an old daemon without capture times
+        # The frame's instant through the daemon's sensor-clock map; an older
+        # daemon's arrival time; the bridge's clock for one older still.
+        t_ns = int(frame.fields["t_sample_ns"]) or int(frame.fields["t_capture_ns"])
+        ts = self.clock(t_ns) if t_ns > 0 else self._pylsl.local_clock()
         if ts <= out.last_ts:
-            # Frames completed by one sample (the fill after a short sensor silence)
-            # share its capture time; LSL stamps must increase.
+            # LSL stamps must increase (frames completed by one sample share an
+            # older daemon's capture time; a sensor-clock map that stepped back).
             ts = out.last_ts + 1e-6
         out.last_ts = ts
         # push_chunk of one contiguous float32 sample hands liblsl the buffer itself

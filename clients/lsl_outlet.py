@@ -45,8 +45,9 @@ axial parts x, y, z), positions in meters, confidence normalized; and
   restarts (a new session) and model reloads with the same layout, so ``session``
   and the model fields there are those of its first daemon run.
 
-Timestamps: a pose's ``t_capture_ns`` (the daemon host's Unix ns when the sample
-completing the frame arrived) mapped onto LSL's clock (``pylsl.local_clock()``,
+Timestamps: a pose's ``t_sample_ns`` (the frame's instant in the daemon host's Unix
+ns, through its map of the sensor's clock; ``t_capture_ns``, the arrival of the
+sample completing the frame, from a daemon before it) mapped onto LSL's clock (``pylsl.local_clock()``,
 monotonic seconds) by one offset measured when the bridge starts
 (:class:`LslClock`). On the daemon's own host that is exact up to the wall clock's
 slew since; from a daemon on another PC it is as good as the two PCs' wall clocks

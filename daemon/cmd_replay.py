@@ -25,6 +25,8 @@ message for message, whatever the machine load or ``--realtime``:
   sample that completed it, or the flush's ``now_ns``; host monotonic ns) plus the
   recording's clock anchor (``started_wall_ns - started_mono_ns`` in its header):
   the live value to within the wall clock's slew since the recording started.
+- ``t_sample_ns`` = the frame's instant through the live sensor-clock map (recorded
+  with each sample) plus the same anchor.
 - ``t_publish_ns`` = ``t_capture_ns`` (a replayed frame has no latency of its own).
 - ``session`` and ``subject`` are the recording's.
 - ``meta`` is sent first and then before every ``round(meta_interval_s * 30)``-th

@@ -367,9 +367,9 @@ def check_resources(config: DaemonConfig, where: str = "config") -> None:
     """
     from gaitcast.errors import ModelError
     from gaitcast.models.learning.hmm import HierarchicalModel
-    from gaitcast.models.learning.training import TrainConfig
     from gaitcast.models.motion.samples import resolve_model
     from gaitcast.models.runtime.reconstructor import resolve_estimator
+    from gaitcast.models.sensor.features import ImuFeatureConfig
 
     mistakes = []
     try:
@@ -382,7 +382,7 @@ def check_resources(config: DaemonConfig, where: str = "config") -> None:
         except ModelError as e:
             mistakes.append(f"runtime.estimator: {config.runtime.estimator!r} with the model {config.model.path}: {e}")
         try:
-            TrainConfig.of_model(model).features.prefilter(3, config.sensor.rate_hz)
+            ImuFeatureConfig.of_model(model.meta).prefilter(3, config.sensor.rate_hz)
         except ValueError as e:
             mistakes.append(f"sensor.rate_hz {config.sensor.rate_hz:g}: the model {config.model.path}'s anti-alias filter: {e}")
     curve = config.curve

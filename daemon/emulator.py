@@ -24,6 +24,7 @@ back gaitcast's frame).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import struct
 from dataclasses import dataclass, field
@@ -82,6 +83,11 @@ def _axis_matrix(directions: int) -> np.ndarray:
     return (signs[:, None] * swap) @ natural
 
 
+@functools.lru_cache(maxsize=None)
+def _layout(header_bits: int) -> ts.HeaderLayout:
+    return ts.HeaderLayout(header_bits)
+
+
 @dataclass
 class EmulatedSensor:
     """The sensor: feed it host bytes and a clock, get reply bytes and stream packets.
@@ -126,6 +132,7 @@ class EmulatedSensor:
         self.ignored = 0  # request bytes ignored (bad checksum, unknown, incomplete)
         self._last_start_byte = ts.START_BARE
         self.packets_sent = 0
+        self._packed: dict[tuple, bytes] = {}  # (source index, settings) -> stream data
         if self.committed.stream_at_boot:
             self._start_stream(self.boot_time, self.committed.stream_header_at_boot)
 
@@ -155,9 +162,13 @@ class EmulatedSensor:
         """Source accel (m/s^2), gyro (rad/s), orientation (w-first) at ``now``,
         looped, clipped to the configured ranges as the real sensor's would be."""
         s = self.source
-        i = int(round((now - self.boot_time) * s.rate)) % len(s)
+        i = self._source_index(now)
         g, w = self._ranges()
         return np.clip(s.accel[i], -g, g), np.clip(s.gyro[i], -w, w), s.quat[i]
+
+    def _source_index(self, now: float) -> int:
+        """The looped source sample that plays at host time ``now``."""
+        return int(round((now - self.boot_time) * self.source.rate)) % len(self.source)
 
     def _ranges(self) -> tuple[float, float]:
         """Accelerometer (m/s^2) and gyro (rad/s) full scale."""
@@ -322,6 +333,17 @@ class EmulatedSensor:
         return bytes(out)
 
     def _stream_data(self, now: float) -> bytes:
+        # The data of a looped source sample under the same settings are the same
+        # bytes: packed once (a crowd benchmark runs a dozen emulators beside the daemons).
+        key = (self._source_index(now), tuple(vars(self.settings).values()))
+        data = self._packed.get(key)
+        if data is None:
+            if len(self._packed) >= 4 * len(self.source):  # settings changed often: start afresh
+                self._packed.clear()
+            data = self._packed[key] = self._pack_slots(now)
+        return data
+
+    def _pack_slots(self, now: float) -> bytes:
         slots = tuple(s for s in self.settings.slots if s != ts.EMPTY_SLOT)
         values: tuple = ()
         for s in slots:
@@ -331,8 +353,7 @@ class EmulatedSensor:
     # ------------------------------------------------------------ requests
 
     def _header(self, echo: int, success: bool, data: bytes, now: float) -> bytes:
-        layout = ts.HeaderLayout(self.settings.header_bits)
-        return layout.pack(
+        return _layout(self.settings.header_bits).pack(
             success=0 if success else 1,
             timestamp=self.timestamp(now),
             echo=echo,

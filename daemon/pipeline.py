@@ -3,7 +3,11 @@ touch sockets (replay of a recording uses it too).
 
 Each sample is pushed into the decimator on its own, so a frame knows exactly
 which sample's arrival completed it: the host receive time of that sample is the
-frame's capture time, the start of the latency the daemon reports.
+frame's capture time, the start of the latency the daemon reports. That sample
+also carries its sensor time mapped onto the host's clock (the sensor-clock map,
+:class:`gaitcast.daemon.sensor_clock.HostClockMap`), from which the frame's own
+instant on the host's clock follows: what frames of different pedestrians are
+aligned by, free of the host's scheduling delays.
 """
 
 from __future__ import annotations
@@ -17,10 +21,9 @@ import numpy as np
 from gaitcast.daemon.sensor import ImuSample
 from gaitcast.errors import ConfigError
 from gaitcast.models.learning.hmm import HierarchicalModel
-from gaitcast.models.learning.training import TrainConfig
 from gaitcast.models.runtime.reconstructor import Pose, Reconstructor, RuntimeConfig
 from gaitcast.models.sensor.decimate import Decimator, Frames
-from gaitcast.models.sensor.features import FRAME_RATE, imu_frame_features, imu_sample_channels, sensor_forward, sensor_yaw
+from gaitcast.models.sensor.features import FRAME_RATE, ImuFeatureConfig, imu_frame_features, imu_sample_channels, sensor_forward, sensor_yaw
 from gaitcast.protocol.wire import FLAG_LOW_CONFIDENCE, FLAG_NO_SAMPLES, FLAG_RESET, LOW_CONFIDENCE
 
 MAX_GAP_S = 0.5
@@ -41,6 +44,10 @@ class Frame:
         The frame's label on the sensor's clock, seconds.
     capture_ns : int
         Host monotonic ns at which the sample that completed the frame was read.
+    sample_ns : int
+        The frame's instant (``sensor_time``) on the host's monotonic clock,
+        through the sensor-clock map: the completing sample's mapped time less
+        the sensor time between the frame's label and that sample.
     samples : int
         Sensor samples averaged into the frame (0: none arrived in its bin).
     features : ndarray, shape (D,)
@@ -62,6 +69,7 @@ class Frame:
     seq: int
     sensor_time: float
     capture_ns: int
+    sample_ns: int
     samples: int
     features: np.ndarray
     pose: Pose
@@ -94,7 +102,7 @@ class Pipeline:
 
     def __init__(self, model: HierarchicalModel, runtime: RuntimeConfig | None = None, *, sample_rate: float) -> None:
         self.model = model
-        self.features = TrainConfig.of_model(model).features
+        self.features = ImuFeatureConfig.of_model(model.meta)
         self.reconstructor = Reconstructor(model, runtime or RuntimeConfig())
         self._c = self.features.sample_channels
         # Decimated together: the feature channels, then the sensor's forward axis
@@ -110,6 +118,7 @@ class Pipeline:
         self.epoch = 0
         self._reset_pending = True
         self._discontinuities = 0
+        self._mapped = (0.0, 0)  # the last sample's sensor time (s) and its host time (ns) through the clock map
         self.empty_frames = 0
         """Frames whose bin held no sample."""
 
@@ -155,7 +164,7 @@ class Pipeline:
             out = self.decimator.push(self._t, rows[i : i + 1])
             # Bins closed by a discontinuity are from before the silence: stepped
             # first, then the belief is reset for the first frame after it.
-            self._frames(out, sample.receive_ns, emit)
+            self._frames(out, sample, emit)
             if self.decimator.discontinuities != self._discontinuities:
                 self._discontinuities = self.decimator.discontinuities
                 self.reset()
@@ -169,16 +178,24 @@ class Pipeline:
     def flush(self, now_ns: int, emit: Emit) -> None:
         """Close the open bin now (the sensor went silent: its last frame should
         not wait for the next sample, which may never come); ``emit`` its frame."""
-        self._frames(self.decimator.flush(), now_ns, emit)
+        self._frames(self.decimator.flush(), None, emit, now_ns)
 
-    def _frames(self, out: Frames, capture_ns: int, emit: Emit) -> None:
+    def _frames(self, out: Frames, sample: ImuSample | None, emit: Emit, now_ns: int = 0) -> None:
+        """Emit ``out``'s frames, completed by ``sample``'s arrival (None: by a flush at ``now_ns``)."""
+        if sample is not None:
+            capture_ns = sample.receive_ns
+            self._mapped = (sample.sensor_time, sample.host_time_ns)
+        else:
+            capture_ns = now_ns
         # One at a time: a frame's pose is a view of the reconstructor's buffers,
         # which the next frame overwrites (a list of several, as after a short
         # gap, would all have carried the last one's pose).
         for i in range(len(out)):
-            emit(self._frame(out.times[i], out.values[i], int(out.counts[i]), capture_ns))
+            t = float(out.times[i])
+            sample_ns = self._mapped[1] - int(round((self._mapped[0] - t) * 1e9))
+            emit(self._frame(t, out.values[i], int(out.counts[i]), capture_ns, sample_ns))
 
-    def _frame(self, t: float, values: np.ndarray, count: int, capture_ns: int) -> Frame:
+    def _frame(self, t: float, values: np.ndarray, count: int, capture_ns: int, sample_ns: int) -> Frame:
         flags = 0
         if self._reset_pending:
             flags |= FLAG_RESET
@@ -197,6 +214,6 @@ class Pipeline:
         took = time.perf_counter_ns() - started
         if pose.confidence < LOW_CONFIDENCE:
             flags |= FLAG_LOW_CONFIDENCE
-        frame = Frame(self.seq, float(t), capture_ns, count, y, pose, flags, self.epoch, took, made_ns)
+        frame = Frame(self.seq, float(t), capture_ns, sample_ns, count, y, pose, flags, self.epoch, took, made_ns)
         self.seq += 1
         return frame

@@ -46,6 +46,7 @@ import serial
 
 from gaitcast.daemon.sensor_clock import HostClockMap, SensorTimeline
 from gaitcast.errors import DeviceError
+from gaitcast.models.sensor.features import FRAME_RATE
 from gaitcast.models.sensor.virtual_imu import GRAVITY
 from gaitcast.protocol import threespace as ts
 from gaitcast.protocol import tss3
@@ -83,6 +84,9 @@ class _Stream2x:
 
     def __init__(self, port: serial.SerialBase, parser: ts.ResponseParser, early: list[ts.Response]) -> None:
         self.port, self.parser, self._early = port, parser, early
+        # A read waits for a whole packet (or takes what is waiting): one wake-up
+        # per packet, not one for its first byte and another for the rest.
+        self._packet = parser.layout.size + (parser.stream_size or 0)
 
     @property
     def corrupt_bytes(self) -> int:
@@ -95,12 +99,19 @@ class _Stream2x:
     def poll(self) -> list[tuple[int, tuple]]:
         """Packets read within one port timeout (first those that came with the start ack)."""
         responses, self._early = self._early, []
-        responses += [r for r in self.parser.feed(self.port.read(max(1, self.port.in_waiting))) if r.is_stream]
+        responses += [r for r in self.parser.feed(self.port.read(max(self._packet, self.port.in_waiting))) if r.is_stream]
         return [(r.timestamp or 0, struct.unpack(STREAM_FORMAT, r.data)) for r in responses]
 
 
 WAKE_BATCH = 64
 """Samples after which a waiting :meth:`ThreeSpaceSensor.read` wakes anyway."""
+
+NAP_MARGIN_S = 0.010
+"""How long before the frame-completing sample can arrive a reader that slept
+waits for it on the port again (:meth:`ThreeSpaceSensor._stream`): more than a
+sleep overshoots on a busy host (on this 2-core virtual machine, idle: p99 2.5 ms,
+at most 10 ms, with the GIL of a busy daemon on top); the envelope's own error is
+a tenth of a millisecond."""
 
 
 class SensorState(str, enum.Enum):
@@ -154,7 +165,9 @@ class SensorCounters:
     plus timestamps rejected as corrupt (``timestamp_rejects``); ``corrupt_bytes`` the
     bytes discarded while resynchronising; ``gaps`` the samples missing by timestamp
     (lost to corruption, drops or a reconnect); ``duplicates`` samples that repeated
-    the previous timestamp; ``dropped`` samples discarded because nobody read them.
+    the previous timestamp; ``dropped`` samples discarded because nobody read them;
+    ``polls`` the reads of the port while streaming (a reader that sleeps between
+    frames makes about three a frame, not one a packet).
     """
 
     packets: int = 0
@@ -169,6 +182,7 @@ class SensorCounters:
     timestamp_wraps: int = 0
     duplicates: int = 0
     dropped: int = 0
+    polls: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -244,6 +258,7 @@ class ThreeSpaceSensor:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_sample_ns: int | None = None
+        self._last_time: float | None = None  # the last sample's sensor time
         self._streamed = False
 
     # ------------------------------------------------------------ public
@@ -545,15 +560,35 @@ class ThreeSpaceSensor:
     # ------------------------------------------------------------ streaming
 
     def _stream(self, stream: _Session) -> None:
-        """Turn the session's packets into samples until trouble or stop."""
+        """Turn the session's packets into samples until trouble or stop.
+
+        Once a consumer has waited for the sample that completes a frame
+        (:meth:`read`'s ``wake_at``; the next frames' follow every 1/30 s of
+        sensor time) and the host-clock map is known, the thread sleeps until
+        :data:`NAP_MARGIN_S` before that sample can arrive, and the
+        packets before it wait in the port's buffer: it wakes about three times a
+        frame instead of once a packet (a Python thread's wake-up, not the
+        parsing, is most of a reader's cost at 200 Hz). The packets read from the
+        buffer carry a late receive time; the map follows the lower envelope,
+        which the packets read as they arrive keep defining."""
         last_packet = time.monotonic()
+        early_ns = NAP_MARGIN_S * 1e9
+        due = None  # sensor time from which a sample completes the consumer's next frame
         while not self._stop.is_set():
             packets = stream.poll()
+            self._own.polls += 1
             now_ns = time.monotonic_ns()
             for timestamp, values in packets:
                 self._on_packet(timestamp, values, now_ns)
             if packets:
                 last_packet = time.monotonic()
+                due = self._wake_at if self._wake_at is not None else due
+                if due is not None and self._last_time is not None:
+                    if due <= self._last_time + 1e-9:  # passed: the frame after the last sample's
+                        due += (np.floor((self._last_time - due) * FRAME_RATE + 1e-6) + 1.0) / FRAME_RATE
+                    earliest = self._clock.earliest_ns(due)
+                    if earliest is not None and earliest - early_ns > now_ns:
+                        self._stop.wait(min((earliest - early_ns - now_ns) / 1e9, self.stall_timeout / 2))
             elif time.monotonic() - last_packet > self.stall_timeout:
                 self._own.stalls += 1
                 raise DeviceError(f"no stream packet for {self.stall_timeout:.1f} s (sensor stopped or overflowed)")
@@ -575,6 +610,7 @@ class ThreeSpaceSensor:
             quat=np.array((w, x, y, z)),
         )
         self._last_sample_ns = receive_ns
+        self._last_time = t
         with self._ready:
             if len(self._samples) >= self._buffer:
                 self._samples.popleft()

@@ -212,6 +212,14 @@ class HostClockMap:
         (positive: fast, as the emulator's ``--drift-ppm``); 0 until known."""
         return 0.0 if self._fit is None else -self._fit[1] / 1e3
 
+    def earliest_ns(self, sensor_s: float) -> float | None:
+        """The host time (ns) before which a packet stamped ``sensor_s`` cannot
+        arrive (the fitted envelope), or None while the fit is not known."""
+        if self._fit is None:
+            return None
+        a, b = self._fit
+        return sensor_s * 1e9 + a + b * sensor_s
+
     @property
     def windows(self) -> int:
         """Windows in the fit (the estimate is known from 3)."""

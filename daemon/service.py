@@ -29,11 +29,11 @@ from gaitcast.daemon.pipeline import MAX_GAP_S, Frame, Pipeline
 from gaitcast.daemon.publisher import Publisher
 from gaitcast.daemon.recording import RecordingError, RecordingWriter, clock_anchor, make_header, recording_name
 from gaitcast.daemon.sd_notify import Notifier
-from gaitcast.daemon.sensor import ThreeSpaceSensor
+from gaitcast.daemon.sensor import SensorState, ThreeSpaceSensor
 from gaitcast.errors import ConfigError, ModelError
 from gaitcast.models.learning.hmm import HierarchicalModel
 from gaitcast.models.motion.samples import resolve_model
-from gaitcast.models.runtime.reconstructor import phase_names
+from gaitcast.models.runtime.reconstructor import phase_names, resolve_estimator
 from gaitcast.models.sensor.features import FRAME_RATE
 from gaitcast.protocol import wire
 from gaitcast.protocol.vmc import VmcSender, parse_target
@@ -49,6 +49,24 @@ of the sample that completes it (its read from the port) to the loop getting it;
 ``decimate``, the sample channels and the decimation, up to the frame's start;
 ``inference``, the reconstruction; ``encode``, the pose message built and packed;
 ``send``, handed to ZeroMQ."""
+
+
+def served_model(spec: str, estimator: str) -> HierarchicalModel:
+    """The model a daemon serves, read into memory (a long-running process must not
+    map a file an operator may overwrite in place), without the HMM's tables when
+    ``estimator`` resolves to the learned one (13 MB of the bundled default).
+
+    Raises
+    ------
+    ModelError
+        The model cannot be loaded.
+    """
+    model = HierarchicalModel.load(resolve_model(spec), use_mmap=False)
+    try:
+        learned = resolve_estimator(model, estimator) == "learned"
+    except ModelError:  # "learned" of a model without one: the pipeline says so
+        learned = False
+    return model.without_forward_tables() if learned else model
 
 
 def meta_fields(model: HierarchicalModel, model_spec: str, subject: str, session: str, features: list[str], hips: int, estimator: str = "hmm") -> dict[str, Any]:
@@ -85,8 +103,8 @@ def pose_fields(frame: Frame, session: str, realtime_offset: int) -> dict[str, A
     frame : Frame
     session : str
     realtime_offset : int
-        Host Unix ns minus host monotonic ns: maps ``frame.capture_ns`` to the wall
-        clock (``t_capture_ns``).
+        Host Unix ns minus host monotonic ns: maps ``frame.capture_ns`` and
+        ``frame.sample_ns`` to the wall clock (``t_capture_ns``, ``t_sample_ns``).
     """
     pose = frame.pose
     return {
@@ -94,6 +112,7 @@ def pose_fields(frame: Frame, session: str, realtime_offset: int) -> dict[str, A
         "session": session,
         "t_sensor": frame.sensor_time,
         "t_capture_ns": frame.capture_ns + realtime_offset,
+        "t_sample_ns": frame.sample_ns + realtime_offset,
         "rot": pack_floats(pose.rotations),
         "root_delta": [float(v) for v in pose.root_delta],
         "yaw_delta": float(pose.yaw_delta),
@@ -184,7 +203,7 @@ class Daemon:
         cfg = self.config
         t0 = time.monotonic()
         try:
-            self.model = HierarchicalModel.load(resolve_model(cfg.model.path), use_mmap=False)
+            self.model = served_model(cfg.model.path, cfg.runtime.estimator)
         except ModelError as e:
             # The model is configuration: exit 78, which the unit does not restart on.
             raise ConfigError(f"model.path: {e}") from None
@@ -257,7 +276,7 @@ class Daemon:
         spec = path or self.config.model.path
         t0 = time.monotonic()
         try:
-            model = HierarchicalModel.load(resolve_model(spec), use_mmap=False)
+            model = served_model(spec, self.config.runtime.estimator)
         except ModelError as e:
             raise ConfigError(f"reload-model: {e}") from None
         old = self.pipeline
@@ -322,8 +341,12 @@ class Daemon:
             now = time.monotonic()
             if duration is not None and now - self.started >= duration:
                 break
-            # Woken by the sample that completes a frame, not by every sample.
-            samples = sensor.read(timeout=max(0.0, min(next_tick - now, TICK_S)), wake_at=self.pipeline.next_frame_at)
+            # Woken by the sample that completes a frame, not by every sample; while
+            # frames come, a tick's housekeeping waits for the next frame's wake-up
+            # (at most a frame late) instead of waking the loop once more.
+            wake_at = self.pipeline.next_frame_at
+            slack = TICK_S if wake_at is not None and sensor.state == SensorState.STREAMING else 0.0
+            samples = sensor.read(timeout=max(0.0, min(next_tick + slack - now, TICK_S + slack)), wake_at=wake_at)
             self._woke_ns = time.monotonic_ns()
             self._record(samples)
             if samples:

@@ -23,6 +23,7 @@ from gaitcast.argtypes import port, positive_float
 from gaitcast.children import Child
 from gaitcast.errors import GaitcastError
 
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gaitcast demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--bvh", default="sample:walk", help="take the emulator replays (default: the bundled walk)")

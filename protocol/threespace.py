@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 
 from gaitcast.errors import ProtocolError
 
@@ -212,17 +213,26 @@ class HeaderLayout:
 
     bits: int
 
-    @property
+    # Cached: the stream parser unpacks a header per packet (200 a second and more).
+    @cached_property
     def fields(self) -> tuple[tuple[str, str], ...]:
         return tuple((name, code) for mask, name, code in HEADER_FIELDS if self.bits & mask)
 
-    @property
+    @cached_property
     def format(self) -> str:
         return ">" + "".join(code for _, code in self.fields)
 
-    @property
+    @cached_property
     def size(self) -> int:
         return struct.calcsize(self.format)
+
+    @cached_property
+    def _names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.fields)
+
+    @cached_property
+    def _struct(self) -> struct.Struct:
+        return struct.Struct(self.format)
 
     def offset(self, name: str) -> int:
         """Byte offset of field ``name`` within the header."""
@@ -237,7 +247,7 @@ class HeaderLayout:
         return struct.pack(self.format, *(values[name] for name, _ in self.fields))
 
     def unpack(self, data: bytes, offset: int = 0) -> dict[str, int]:
-        return dict(zip((n for n, _ in self.fields), struct.unpack_from(self.format, data, offset)))
+        return dict(zip(self._names, self._struct.unpack_from(data, offset)))
 
 
 @dataclass(frozen=True)

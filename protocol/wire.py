@@ -126,6 +126,7 @@ FIELDS: dict[str, dict[str, Any]] = {
         "session": "",
         "t_sensor": 0.0,
         "t_capture_ns": 0,
+        "t_sample_ns": 0,
         "t_publish_ns": 0,
         "root_delta": [0.0, 0.0, 0.0],
         "yaw_delta": 0.0,

@@ -235,6 +235,7 @@ function pose(subject, f, src) {
     heading: num(f.heading, 0),               // yaw about +Y, radians
     contacts: vec(f.contacts, 2),             // left, right foot contact probability
     tCaptureNs: ns(f.t_capture_ns),           // wall clock ns, a BigInt (exact; 0n if absent)
+    tSampleNs: ns(f.t_sample_ns),             // the frame's instant, wall clock ns through the sensor-clock map (0n if absent)
     rotations,                                // Float32Array, 4 per joint: w, x, y, z (local)
     posterior: f.posterior instanceof Uint8Array ? floats(f.posterior, "posterior") : new Float32Array(0),
     skeleton,
@@ -264,8 +265,9 @@ function printFrame(fr, opts) {
     console.log(JSON.stringify({
       kind: "pose", subject: fr.subject, session: fr.session, seq: fr.seq, missed: fr.missed,
       phase: fr.phase, phase_name: fr.phaseName, confidence: fr.confidence, flags: fr.flags,
-      // JSON has no 64-bit integers either: the timestamp as a decimal string, exact.
+      // JSON has no 64-bit integers either: the timestamps as decimal strings, exact.
       root_position: fr.rootPosition, heading: fr.heading, contacts: fr.contacts, t_capture_ns: String(fr.tCaptureNs),
+      t_sample_ns: String(fr.tSampleNs),
       latency_ms: fr.tCaptureNs ? Number(BigInt(Date.now()) * 1000000n - fr.tCaptureNs) / 1e6 : null, rotations: rot,
     }));
     return;

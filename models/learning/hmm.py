@@ -38,7 +38,7 @@ small. The model's ``pose_features`` meta states the layout. The runtime
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -54,6 +54,9 @@ from gaitcast.models.runtime.network import check_network, has_network
 MODEL_KIND = "gaitcast-hierarchical-hmm"
 
 # name -> (dtype, ndim): what a model file must hold, checked on load.
+FORWARD_TABLES = ("state_x", "state_y", "state_frame", "gauss_gain", "gauss_mu_x", "gauss_cond_var")
+"""The arrays only the HMM's forward pass and its interpolation read (per state, per aligned frame)."""
+
 SCHEMA: dict[str, tuple[str, int]] = {
     "state_y": ("<f2", 2),
     "state_x": ("<f2", 2),
@@ -132,6 +135,12 @@ class HierarchicalModel:
     @property
     def num_states(self) -> int:
         return len(self.arrays["state_segment"])
+
+    def without_forward_tables(self) -> HierarchicalModel:
+        """This model without :data:`FORWARD_TABLES`: what the learned estimator
+        needs, not the HMM (a daemon running the learned estimator on the bundled
+        default keeps 13 of its 15 MB less, when the model was read into memory)."""
+        return replace(self, arrays={k: v for k, v in self.arrays.items() if k not in FORWARD_TABLES})
 
     @property
     def behaviours(self) -> list[str]:

@@ -48,7 +48,7 @@ class ModelFile:
     path : str
     meta : dict
     arrays : dict of str to ndarray
-        Read-only views (memory-mapped when loaded with ``mmap=True``).
+        Read-only: views of the mapped file (``use_mmap=True``) or copies, one per array.
     sha256 : str
         The content hash (hex).
     """
@@ -186,7 +186,11 @@ def load_model(path: str | os.PathLike, *, required: dict[str, tuple[str, int]] 
             raise fail(f"truncated: array {name!r} needs bytes {offset}..{offset + nbytes}, the file has {size}")
         end = offset + nbytes + _pad(nbytes)
         digest.update(memoryview(data)[offset:end])  # the padding too: no byte goes unchecked
-        arrays[name] = np.frombuffer(memoryview(data)[offset : offset + nbytes], dtype=dtype).reshape(shape)
+        array = np.frombuffer(memoryview(data)[offset : offset + nbytes], dtype=dtype).reshape(shape)
+        if not use_mmap:  # each array its own copy: those a process does not need can be let go
+            array = array.copy()
+            array.flags.writeable = False
+        arrays[name] = array
     if digest.hexdigest() != expected:
         raise fail(f"content hash mismatch: the file is corrupt (recorded {expected[:12]}..., computed {digest.hexdigest()[:12]}...)")
     for name, (dtype, ndim) in (required or {}).items():

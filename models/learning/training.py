@@ -109,11 +109,7 @@ class TrainConfig:
             sensor=sensor.get("training_sensor", "ideal"),
             misalign_deg=float(sensor.get("training_noise_parameters", {}).get("misalign_deg", 0.0)),
             motion_cutoff_hz=float(sensor.get("motion_cutoff_hz", 0.0)),
-            features=ImuFeatureConfig(
-                gravity_direction=bool(meta["imu_features"].get("gravity_direction", False)),
-                anti_alias_hz=float(meta["imu_features"].get("anti_alias_hz", 0.0)),
-                anti_alias_order=int(meta["imu_features"].get("anti_alias_order", 2)),
-            ),
+            features=ImuFeatureConfig.of_model(meta),
             placement=SensorPlacement(**{k: tuple(v) if isinstance(v, list) else v for k, v in sensor["placement"].items()}),
             segmentation=SegmentationConfig(contacts=contacts, **stored),
         )

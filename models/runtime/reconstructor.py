@@ -120,6 +120,8 @@ class PoseColumns:
     root_height: int
     contacts: int
     sensor_yaw: int
+    width: int = 0
+    """All the parts' columns together (X)."""
 
     @classmethod
     def of(cls, model: HierarchicalModel) -> PoseColumns:
@@ -129,7 +131,7 @@ class PoseColumns:
             if part in pf:
                 found[part] = start
                 start += int(pf[part])
-        return cls(**{f: found.get(f, -1) for f in cls.__dataclass_fields__})
+        return cls(**{f: found.get(f, -1) for f in cls.__dataclass_fields__ if f != "width"}, width=start)
 
 
 def emission_sigma(model: HierarchicalModel, factor: float | None) -> np.ndarray:
@@ -552,32 +554,10 @@ class Reconstructor:
     def __init__(self, model: HierarchicalModel, config: RuntimeConfig = RuntimeConfig()) -> None:
         self.model = model
         self.config = config
+        self.estimator = resolve_estimator(model, config.estimator)
+        """The estimator running: ``"hmm"`` or ``"learned"``."""
         a = model.arrays
-        plan = forward_plan(model, config.take_continuity)
         i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
-        self._plan = plan.kernel_args()
-        t = model.transitions
-        self._frame_moves = (float(t.frame_self), float(t.frame_next), float(t.frame_skip))
-        self._templates = np.ascontiguousarray(a["state_y"], dtype=np.float32)
-        # float16 rows as their bit patterns: kernels.gather converts the K it needs.
-        self._state_x = np.ascontiguousarray(a["state_x"], dtype=np.float16).view(np.uint16)
-        self._state_y = np.ascontiguousarray(a["state_y"], dtype=np.float16).view(np.uint16)
-        widths = emission_sigma(model, config.emission_factor)[None, :] * phase_spread(model) ** config.phase_widths  # (P, D)
-        up = [i for i, name in enumerate(model.meta["imu_features"]["names"]) if name.startswith("up_")]
-        widths[:, up] = np.maximum(widths[:, up], np.sin(np.radians(config.mount_tolerance_deg)))
-        # One row per aligned frame (each phase's row repeated): the states' rows
-        # are then _state_q, which the regression needs anyway, not a new (S,) array.
-        q_phase = np.zeros(len(a["gauss_mu_y"]), dtype=np.int64)
-        for p_, (start, n) in enumerate(zip(a["phase_gauss_start"], a["phase_frames"])):
-            q_phase[start : start + n] = p_
-        widths = widths[q_phase]  # (Q, D)
-        self._inv_sigma = 1.0 / widths
-        self._log_det = np.log(widths).sum(axis=1)
-        self._log_norm = float(-0.5 * widths.shape[1] * np.log(2 * np.pi))
-        self._gain = np.ascontiguousarray(a["gauss_gain"], dtype=np.float32)
-        self._state_q = model.aligned_frames()
-        self._segment_start = i64(a["segment_start"])
-        self._segment_length = i64(a["segment_length"])
         self._segment_phase = i64(a["segment_phase"])
         self._segment_take = i64(a["segment_take"])
         self._phase_next = i64(a["phase_next"])
@@ -585,55 +565,15 @@ class Reconstructor:
         self.n_rot = int(pf["rotations"])
         self.columns = PoseColumns.of(model)
         self._root = RootMotion(self.columns, config.heading_gain)
-        s, g, p = model.num_states, len(self._segment_start), len(self._phase_next)
-        d, x_dim = self._templates.shape[1], self._state_x.shape[1]
+        g, p = len(a["segment_start"]), len(self._phase_next)
+        d, x_dim = len(model.meta["imu_features"]["names"]), self.columns.width
         self.num_joints = self.n_rot // 4
         self.k = int(config.k or model.meta.get("k_segments", 8))
         self.k = max(1, min(self.k, g))
         # Buffers (allocated once).
-        self._alpha = np.full(s, 1.0 / s)
-        self._pred = np.zeros(s)
-        self._z = np.full(s, -1.0)
-        self._phase_flow = np.empty(p)
-        self._behaviour_flow = np.empty(len(plan.per_behaviour))
-        self._group_flow = np.zeros(len(plan.per_group))
-        self._segment_mass = np.empty(g)
-        self._segment_best = np.empty(g, dtype=np.int64)
-        # The learned estimator never runs the forward pass: no tables for it.
-        self._sparse = config.forward == "sparse" and resolve_estimator(model, config.estimator) == "hmm"
-        if self._sparse:
-            # The sparse step's arrays are in its order of the states (starts
-            # first: SparseLayout), _alpha, _pred, _z and _segment_best included;
-            # its lists (the kernels' module docstring): the interior states the
-            # last update kept and those the last prediction reached, and their lengths.
-            layout = sparse_layout(plan)
-            self._sparse_plan = layout.predict_args()
-            self._segments, self._order, self._rank = layout.segments, layout.order, layout.rank
-            self._sparse_templates = self._templates[layout.order]
-            self._sparse_row = self._state_q[layout.order]
-            if not config.reactive:
-                self._templates = np.empty((0, d), dtype=np.float32)  # model-order templates only for the reactive loop's interpolated model (a slice would keep them)
-            self._active = np.zeros(s, dtype=np.int64)
-            self._touched = np.zeros(s, dtype=np.int64)
-            self._counts = np.zeros(2, dtype=np.int64)
         self._top = np.zeros(self.k, dtype=np.int64)
         self._phase_posterior = np.zeros(p)
-        self._weights = np.empty(self.k)
-        self._cand_state = np.empty(self.k, dtype=np.int64)
-        self._cand_q = np.empty(self.k, dtype=np.int64)
-        self._cand_x = np.empty((self.k, x_dim), dtype=np.float32)
-        self._cand_y = np.empty((self.k, d), dtype=np.float32)
         self._y = np.empty(d)
-        # The reactive loop: the candidates' interpolated model one frame ahead
-        # (the per-state arrays only when it is on: 0.8 MB a daemon on the default model).
-        self._state_frame = i64(a["state_frame"]) if config.reactive else np.zeros(0, dtype=np.int64)
-        self._state_segment = i64(a["state_segment"]) if config.reactive else np.zeros(0, dtype=np.int64)
-        self._next_state = np.full(self.k, -1, dtype=np.int64)
-        self._react_mu = np.zeros(d)
-        self._react_inv_sigma = np.ones(d)
-        self._react_log_v = np.zeros(self.k)
-        self._react_log_det = 0.0
-        self._regress = self._regressed_columns(model, x_dim)
         self._raw = np.empty(x_dim)
         self._out = np.empty(x_dim)
         self._prev = np.empty(x_dim)
@@ -642,7 +582,6 @@ class Reconstructor:
         self._offset[0 : self.n_rot : 4] = 1.0
         self._scratch = np.zeros(20)
         self._blend_scratch = np.zeros(8)
-        self._history = np.zeros((config.window, d))  # "window": the last informative frames, newest last
         # Skeleton for root motion and foot clean-up.
         self._parents = i64(a["skeleton_parents"])
         self._offsets = np.ascontiguousarray(a["skeleton_offsets"], dtype=np.float64)
@@ -672,14 +611,89 @@ class Reconstructor:
         self._decay = 0.5 ** (1.0 / (FRAME_RATE * config.blend_half_life)) if config.blend_half_life > 0 else 0.0
         self._heading_tolerance = float(np.radians(config.heading_tolerance_deg))
         self._conf_alpha = 1.0 - np.exp(-1.0 / (FRAME_RATE * max(config.confidence_smoothing, 1e-6)))
-        self._chi2_step = 40.0 * d / 4095
-        self._chi2_sf = chi2_survival(np.arange(4096) * self._chi2_step, d)
-        self.estimator = resolve_estimator(model, config.estimator)
-        """The estimator running: ``"hmm"`` or ``"learned"``."""
-        if self.estimator == "learned":
+        # The learned estimator never runs the forward pass: none of its tables
+        # (the per-state arrays are most of a model file).
+        self._sparse = False
+        if self.estimator == "hmm":
+            self._init_forward_pass(model, config, d, x_dim)
+        else:
             self._net = Network(a, d, self.num_joints, p, novelty=config.novelty)
             self._reference = np.ascontiguousarray(a["rotation_reference"], dtype=np.float64)
         self.reset()
+
+    def _init_forward_pass(self, model: HierarchicalModel, config: RuntimeConfig, d: int, x_dim: int) -> None:
+        """The HMM estimator's tables and buffers (the forward pass, the K segments' interpolation)."""
+        a = model.arrays
+        if "state_x" not in a:
+            raise ModelError("this model was loaded without the HMM's tables (for the learned estimator only): load it whole for the estimator `hmm`")
+        plan = forward_plan(model, config.take_continuity)
+        i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
+        self._plan = plan.kernel_args()
+        t = model.transitions
+        self._frame_moves = (float(t.frame_self), float(t.frame_next), float(t.frame_skip))
+        self._templates = np.ascontiguousarray(a["state_y"], dtype=np.float32)
+        # float16 rows as their bit patterns: kernels.gather converts the K it needs.
+        self._state_x = np.ascontiguousarray(a["state_x"], dtype=np.float16).view(np.uint16)
+        self._state_y = np.ascontiguousarray(a["state_y"], dtype=np.float16).view(np.uint16)
+        widths = emission_sigma(model, config.emission_factor)[None, :] * phase_spread(model) ** config.phase_widths  # (P, D)
+        up = [i for i, name in enumerate(model.meta["imu_features"]["names"]) if name.startswith("up_")]
+        widths[:, up] = np.maximum(widths[:, up], np.sin(np.radians(config.mount_tolerance_deg)))
+        # One row per aligned frame (each phase's row repeated): the states' rows
+        # are then _state_q, which the regression needs anyway, not a new (S,) array.
+        q_phase = np.zeros(len(a["gauss_mu_y"]), dtype=np.int64)
+        for p_, (start, n) in enumerate(zip(a["phase_gauss_start"], a["phase_frames"])):
+            q_phase[start : start + n] = p_
+        widths = widths[q_phase]  # (Q, D)
+        self._inv_sigma = 1.0 / widths
+        self._log_det = np.log(widths).sum(axis=1)
+        self._log_norm = float(-0.5 * widths.shape[1] * np.log(2 * np.pi))
+        self._gain = np.ascontiguousarray(a["gauss_gain"], dtype=np.float32)
+        self._state_q = model.aligned_frames()
+        self._segment_start = i64(a["segment_start"])
+        self._segment_length = i64(a["segment_length"])
+        s, g, p = model.num_states, len(self._segment_start), len(self._phase_next)
+        self._alpha = np.full(s, 1.0 / s)
+        self._pred = np.zeros(s)
+        self._z = np.full(s, -1.0)
+        self._phase_flow = np.empty(p)
+        self._behaviour_flow = np.empty(len(plan.per_behaviour))
+        self._group_flow = np.zeros(len(plan.per_group))
+        self._segment_mass = np.empty(g)
+        self._segment_best = np.empty(g, dtype=np.int64)
+        self._sparse = config.forward == "sparse"
+        if self._sparse:
+            # The sparse step's arrays are in its order of the states (starts
+            # first: SparseLayout), _alpha, _pred, _z and _segment_best included;
+            # its lists (the kernels' module docstring): the interior states the
+            # last update kept and those the last prediction reached, and their lengths.
+            layout = sparse_layout(plan)
+            self._sparse_plan = layout.predict_args()
+            self._segments, self._order, self._rank = layout.segments, layout.order, layout.rank
+            self._sparse_templates = self._templates[layout.order]
+            self._sparse_row = self._state_q[layout.order]
+            if not config.reactive:
+                self._templates = np.empty((0, d), dtype=np.float32)  # model-order templates only for the reactive loop's interpolated model (a slice would keep them)
+            self._active = np.zeros(s, dtype=np.int64)
+            self._touched = np.zeros(s, dtype=np.int64)
+            self._counts = np.zeros(2, dtype=np.int64)
+        self._weights = np.empty(self.k)
+        self._cand_state = np.empty(self.k, dtype=np.int64)
+        self._cand_q = np.empty(self.k, dtype=np.int64)
+        self._cand_x = np.empty((self.k, x_dim), dtype=np.float32)
+        self._cand_y = np.empty((self.k, d), dtype=np.float32)
+        # The reactive loop: the candidates' interpolated model one frame ahead
+        # (the per-state arrays only when it is on: 0.8 MB a daemon on the default model).
+        self._state_frame = i64(a["state_frame"]) if config.reactive else np.zeros(0, dtype=np.int64)
+        self._state_segment = i64(a["state_segment"]) if config.reactive else np.zeros(0, dtype=np.int64)
+        self._next_state = np.full(self.k, -1, dtype=np.int64)
+        self._react_mu = np.zeros(d)
+        self._react_inv_sigma = np.ones(d)
+        self._react_log_v = np.zeros(self.k)
+        self._react_log_det = 0.0
+        self._regress = self._regressed_columns(model, x_dim)
+        self._history = np.zeros((config.window, d))  # "window": the last informative frames, newest last
+        self._chi2_step = 40.0 * d / 4095
+        self._chi2_sf = chi2_survival(np.arange(4096) * self._chi2_step, d)
 
     # --- public ---
 
@@ -692,7 +706,7 @@ class Reconstructor:
         """Forget the past: the prior again, root at ``position`` facing ``heading``."""
         if self._sparse:
             kernels.uniform_mass(self._alpha, self._active, self._counts, len(self._segments))
-        else:
+        elif self.estimator == "hmm":
             self._alpha[:] = 1.0 / len(self._alpha)
         self._frames = 0
         self._informative = 0
@@ -700,7 +714,8 @@ class Reconstructor:
         self._confidence = 1.0
         self._leader = -1
         self._locked[:] = False
-        self._next_state[:] = -1  # no interpolated model before the first frame
+        if self.estimator == "hmm":
+            self._next_state[:] = -1  # no interpolated model before the first frame
         self._offset[:] = 0.0
         self._offset[0 : self.n_rot : 4] = 1.0
         if self.estimator == "learned":
@@ -837,8 +852,8 @@ class Reconstructor:
     @property
     def active_states(self) -> int:
         """States holding mass after the last step (the HMM's; counted over all S
-        states: for benchmarks and tests, not per frame)."""
-        return int(np.count_nonzero(self._alpha))
+        states: for benchmarks and tests, not per frame; 0 for the learned estimator)."""
+        return int(np.count_nonzero(self._alpha)) if self.estimator == "hmm" else 0
 
     # --- the steps ---
 

@@ -18,7 +18,9 @@ one band to learn from, whatever the source.
 
 Training (a whole take at once) and the daemon (a few samples at a time) both use
 :class:`Decimator`; feeding it in one piece or sample by sample gives the same
-frames, filter included.
+frames, filter included. The filter is designed here, not by ``scipy.signal``
+(whose import costs a daemon about 40 MB of private memory and a second of
+start-up); the tests check the design against scipy's.
 """
 
 from __future__ import annotations
@@ -27,7 +29,57 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.signal import butter, sosfilt_zi
+
+
+def butter_lowpass_sos(order: int, cutoff: float, rate: float) -> np.ndarray:
+    """A digital Butterworth low-pass as second-order sections, shape
+    (ceil(order / 2), 6) (``b0 b1 b2 a0 a1 a2``, ``a0 == 1``): the analog
+    prototype's poles taken through the bilinear transform with the cutoff
+    pre-warped, the pairs of poles nearest the unit circle last: the filter of
+    ``scipy.signal.butter(order, cutoff, fs=rate, output="sos")``, with the same
+    sections where scipy pairs the zeros as here (order 2 always; it pairs them
+    otherwise for odd orders with a cutoff near ``rate / 2``).
+
+    Parameters
+    ----------
+    order : int
+        At least 1.
+    cutoff : float
+        -3 dB frequency, Hz, in ``(0, rate / 2)``.
+    rate : float
+        Sample rate, Hz.
+    """
+    k = np.tan(np.pi * cutoff / rate)
+    # The prototype's poles in the left half plane: pairs with damping 2 zeta =
+    # 2 sin(pi (2m + 1) / (2 order)), and a real pole if the order is odd. Through
+    # the bilinear transform each pair becomes a denominator below; every zero lies
+    # at z = -1. As scipy does: the real pole shares a section with two zeros and the
+    # last pair gets the one left over, and the whole gain sits in the first section.
+    a = []
+    if order % 2:
+        a.append([1.0, (k - 1.0) / (k + 1.0), 0.0])
+    for m in reversed(range(order // 2)):  # the least damped pair (nearest the unit circle) last
+        two_zeta = 2.0 * np.sin(np.pi * (2 * m + 1) / (2 * order))
+        norm = 1.0 / (1.0 + two_zeta * k + k * k)
+        a.append([1.0, 2.0 * (k * k - 1.0) * norm, (1.0 - two_zeta * k + k * k) * norm])
+    b = [[1.0, 2.0, 1.0] for _ in a]
+    if order % 2:
+        b[-1] = [1.0, 1.0, 0.0]
+    sos = np.hstack([np.array(b), np.array(a)])
+    sos[0, :3] /= np.prod(sos[:, :3].sum(axis=1) / sos[:, 3:].sum(axis=1))  # unit gain at 0 Hz
+    return sos
+
+
+def sos_steady_state(sos: np.ndarray) -> np.ndarray:
+    """The sections' delay lines after a unit step has settled, shape (S, 2) (the
+    transposed direct form II states of :func:`sos_filter`; ``scipy.signal.sosfilt_zi``)."""
+    out = np.empty((len(sos), 2))
+    scale = 1.0  # the step as it reaches each section: the gains before it
+    for s, (b0, b1, b2, _, a1, a2) in enumerate(sos):
+        gain = (b0 + b1 + b2) / (1.0 + a1 + a2)
+        out[s] = scale * (gain - b0), scale * (b2 - a2 * gain)
+        scale *= gain
+    return out
 
 
 @njit(cache=True)
@@ -76,8 +128,8 @@ class LowPass:
     def __init__(self, channels: int, rate: float, cutoff: float, order: int = 2) -> None:
         if not 0 < cutoff < rate / 2:
             raise ValueError(f"an anti-alias cutoff of {cutoff:g} Hz needs a sample rate above {2 * cutoff:g} Hz, got {rate:g}")
-        self.sos = np.ascontiguousarray(butter(order, cutoff, fs=rate, output="sos"), dtype=np.float64)
-        self._steady = sosfilt_zi(self.sos)[:, :, None]  # (S, 2, 1): the state a unit step settles to
+        self.sos = butter_lowpass_sos(order, cutoff, rate)
+        self._steady = sos_steady_state(self.sos)[:, :, None]  # (S, 2, 1): the state a unit step settles to
         self.state = np.zeros((len(self.sos), 2, channels))
         self._primed = False
 

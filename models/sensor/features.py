@@ -59,6 +59,16 @@ class ImuFeatureConfig:
     anti_alias_hz: float = 0.0
     anti_alias_order: int = 2
 
+    @classmethod
+    def of_model(cls, meta: dict) -> ImuFeatureConfig:
+        """The features a model was trained on, from its meta (defaults for what an older model does not say)."""
+        stored = meta["imu_features"]
+        return cls(
+            gravity_direction=bool(stored.get("gravity_direction", False)),
+            anti_alias_hz=float(stored.get("anti_alias_hz", 0.0)),
+            anti_alias_order=int(stored.get("anti_alias_order", 2)),
+        )
+
     def prefilter(self, channels: int, rate: float) -> LowPass | None:
         """The anti-alias filter for ``channels`` values sampled at ``rate`` Hz
         (None when the model has none)."""

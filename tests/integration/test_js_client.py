@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import re
 import shutil
 import subprocess
@@ -187,7 +186,8 @@ def fake_pose(seq: int, session: str, joints: int = len(JOINTS)) -> dict:
     return {
         "seq": seq, "session": session, "rot": wire.pack_floats(quaternions(seq)[: 4 * joints]),
         "root_position": [0.1 * seq, 0.9, 0.0], "phase": seq % len(PHASES), "confidence": 0.75,
-        "posterior": wire.pack_floats([0.2, 0.3, 0.5]), "t_capture_ns": capture_ns(seq), "later_field": [1, 2],
+        "posterior": wire.pack_floats([0.2, 0.3, 0.5]), "t_capture_ns": capture_ns(seq),
+        "t_sample_ns": capture_ns(seq) - 20_000_001, "later_field": [1, 2],
     }
 
 
@@ -252,6 +252,7 @@ def test_js_client_survives_bad_input(client):
     assert [m["session"] for m in lines if m["kind"] == "meta"] == [session, "fake0002"]
     check_poses(poses, len(JOINTS), PHASES)
     assert [int(p["t_capture_ns"]) for p in poses] == [capture_ns(s) for _, s in sent]  # 64-bit ints exact
+    assert [int(p["t_sample_ns"]) for p in poses] == [capture_ns(s) - 20_000_001 for _, s in sent]
     for p in poses:
         expected = wire.floats(wire.pack_floats(quaternions(p["seq"])))
         assert [v for q in p["rotations"] for v in q] == list(expected), p["seq"]

@@ -27,12 +27,12 @@ def config(tmp_path, fsync_interval_s: float = 0.5) -> str:
 
 
 def listen(sub: Subscriber, seconds: float, poses: dict, statuses: list) -> None:
-    """Collect poses (seq -> (rot bytes, t_capture_ns)) and status messages for ``seconds``."""
+    """Collect poses (seq -> (rot bytes, t_capture_ns, t_sample_ns)) and status messages for ``seconds``."""
     deadline = time.monotonic() + seconds
     while (left := deadline - time.monotonic()) > 0:
         out = sub.receive(timeout=left)
         if isinstance(out, PoseFrame):
-            poses[out.seq] = (bytes(out.fields["rot"]), out.fields["t_capture_ns"])
+            poses[out.seq] = (bytes(out.fields["rot"]), out.fields["t_capture_ns"], out.fields["t_sample_ns"])
         elif isinstance(out, Message) and out.kind == "status":
             statuses.append(out.fields)
 
@@ -107,10 +107,12 @@ def record_and_replay_twice(stack, tmp_path, seconds: float) -> None:
     assert len(seen) > (seconds - 4) * 30, len(seen)
     differ = [q for q in seen if live[q][0] != bytes(replayed[q]["rot"])]
     assert not differ, f"{len(differ)} of {len(seen)} live frames differ from the replay (first: seq {differ[0]})"
-    # Timestamps: the recording's session; t_capture_ns the live one to within the
-    # wall clock's slew since the start; t_publish_ns = t_capture_ns.
+    # Timestamps: the recording's session; t_capture_ns and t_sample_ns the live
+    # ones to within the wall clock's slew since the start; t_publish_ns = t_capture_ns.
     assert {f["session"] for f in replayed.values()} == {last["session"]}
     assert max(abs(live[q][1] - replayed[q]["t_capture_ns"]) for q in seen) < 20_000_000
+    assert max(abs(live[q][2] - replayed[q]["t_sample_ns"]) for q in seen) < 20_000_000
+    assert all(0 < live[q][2] <= live[q][1] for q in seen)  # a frame's instant comes before its completing sample arrives
     assert all(f["t_publish_ns"] == f["t_capture_ns"] for f in replayed.values())
     assert msgs_a[0][0] == b"gaitcast/ped01/meta"
     print(f"\nrecorded {seconds:.0f} s: {a['samples']} samples, {a['frames']} frames, {a['flushes']} flushes; "

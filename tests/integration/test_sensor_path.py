@@ -98,6 +98,39 @@ def test_clean_stream_for_10_s(clean_url):
         assert info.generation == generation, "detection picked the emulator's generation"
 
 
+def test_a_reader_whose_consumer_waits_for_frames_sleeps_between_them(sensor_emulator, firmware):
+    """A consumer that waits for the sample completing each 30 Hz frame, as the
+    daemon does: once the clock map is known the reader sleeps between frames and
+    still hands over every sample. A reader that never slept polls the port once a
+    packet on 2.x, twice on firmware 3 (a wait, then the read); this one about half
+    as often (measured: 2.x 0.45 polls a packet, firmware 3 0.95)."""
+    emu = sensor_emulator("--rate", str(RATE))
+    sensor = ThreeSpaceSensor(emu.url, rate=RATE)
+    sensor.start()
+    try:
+        assert sensor.wait_for_state(SensorState.STREAMING, 15.0), sensor.last_error
+        decimator, got = Decimator(3), []
+
+        def consume(seconds: float) -> None:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                for s in sensor.read(timeout=0.1, wake_at=decimator.bin_end):
+                    got.append(s.sensor_time)
+                    decimator.push(np.array([s.sensor_time]), s.accel[None])
+
+        consume(4.0)  # the clock map is known after 3 windows of 1 s
+        before = sensor.counters
+        consume(4.0)
+        after = sensor.counters
+    finally:
+        assert sensor.stop()
+    packets, polls = after.packets - before.packets, after.polls - before.polls
+    assert packets > 0.9 * 4.0 * RATE, after
+    awake = 1.0 if firmware == "2" else 2.0  # polls a packet of a reader that never sleeps
+    assert polls < 0.7 * awake * packets, (polls, packets, sensor.clock_health)
+    assert after.gaps == 0 and after.dropped == 0 and np.all(np.diff(got) > 0)
+
+
 def test_realistic_timestamps_filter_ticks_and_drift(sensor_emulator):
     # Stamped at the latest 250 Hz filter tick (4 or 8 ms steps at 5 ms streaming),
     # and a clock 80 ppm fast: no false gaps, nothing called corrupt.

@@ -63,3 +63,27 @@ def test_a_model_made_before_the_filter_and_the_local_floor_keeps_its_ways():
     new = TrainConfig.of_model(default)
     assert "net_novelty_levels" in default.arrays and "net_novelty_levels" not in nc.arrays  # the familiarity: the default's confidence has it
     assert new.features.anti_alias_hz == 8.0 and new.segmentation.contacts.floor_window == 2.0 and new.sensor == "realistic" and new.motion_cutoff_hz == 0.0
+
+
+def test_a_daemon_serving_the_learned_estimator_keeps_none_of_the_hmms_tables():
+    """served_model drops the HMM's per-state tables for the learned estimator (the
+    same poses, 13 MB less a daemon) and keeps them for the HMM; a reconstructor
+    asked for the HMM on the slim model refuses with a ModelError."""
+    import numpy as np
+
+    from gaitcast.daemon.service import served_model
+    from gaitcast.errors import ModelError
+    from gaitcast.models.learning.hmm import FORWARD_TABLES
+    from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig
+
+    full, slim = HierarchicalModel.load(resolve_model("default")), served_model("default", "auto")
+    assert not set(FORWARD_TABLES) & set(slim.arrays) and sum(full.arrays[k].nbytes for k in FORWARD_TABLES) > 13e6
+    assert "state_x" in served_model("default", "hmm").arrays
+    y = np.random.default_rng(0).normal(size=(40, len(full.meta["imu_features"]["names"])))
+    poses = []
+    for model in (full, slim):
+        r = Reconstructor(model)
+        poses.append(np.array([r.step(row, 0.0).rotations.copy() for row in y]))
+    np.testing.assert_array_equal(poses[0], poses[1])
+    with pytest.raises(ModelError, match="without the HMM's tables"):
+        Reconstructor(slim, RuntimeConfig(estimator="hmm"))

@@ -1,8 +1,11 @@
+import subprocess
+import sys
+
 import numpy as np
 import pytest
-from scipy.signal import sosfilt
+from scipy.signal import butter, sosfilt, sosfilt_zi
 
-from gaitcast.models.sensor.decimate import Decimator, LowPass, decimate
+from gaitcast.models.sensor.decimate import Decimator, LowPass, butter_lowpass_sos, decimate, sos_steady_state
 
 
 def test_known_signal_bin_means():
@@ -81,6 +84,31 @@ def test_chunked_with_gap_and_late_equals_sample_by_sample():
     for name in ("index", "values", "counts"):
         np.testing.assert_allclose(np.concatenate([getattr(p, name) for p in parts]), getattr(whole, name), atol=1e-12)
     assert d.late == 1 and (whole.counts == 0).sum() == 14
+
+
+@pytest.mark.parametrize("order", range(1, 9))
+@pytest.mark.parametrize(("cutoff", "rate"), [(8.0, 200.0), (8.0, 100.0), (40.0, 200.0), (1.0, 1000.0), (14.0, 30.0)])
+def test_the_butterworth_design_is_scipys(order, cutoff, rate):
+    """Our design (the daemon does not import scipy.signal) against scipy's: the same
+    impulse response, the same sections for order 2, and the steady state of a unit
+    step as sosfilt_zi gives it for our sections."""
+    ours, theirs = butter_lowpass_sos(order, cutoff, rate), butter(order, cutoff, fs=rate, output="sos")
+    impulse = np.zeros(400)
+    impulse[0] = 1.0
+    np.testing.assert_allclose(sosfilt(ours, impulse), sosfilt(theirs, impulse), rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(sos_steady_state(ours), sosfilt_zi(ours), rtol=1e-9, atol=1e-14)
+    assert ours.shape == theirs.shape and np.all(ours[:, 3] == 1.0)
+    if order == 2:
+        np.testing.assert_allclose(ours, theirs, rtol=1e-10)
+
+
+def test_the_daemons_imports_leave_scipy_out():
+    """Importing the daemon imports none of scipy's subpackages (scipy.signal alone
+    costs a daemon 40 MB of private memory; numba imports scipy's top level)."""
+    code = "import sys, gaitcast.daemon.cmd_run, gaitcast.daemon.service; print(' '.join(sorted(sys.modules)))"
+    modules = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert "gaitcast.daemon.service" in modules
+    assert [m for m in modules if m.startswith("scipy.") and not m.split(".")[1].startswith("_") and m != "scipy.version"] == []
 
 
 @pytest.mark.parametrize("order", [2, 4])

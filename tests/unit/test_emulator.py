@@ -89,6 +89,24 @@ def test_stream_values_are_gaitcasts_frame_in_g_with_axis_0x20(sensor):
     np.testing.assert_allclose((w, x, y, z), s.quat[i], atol=1e-6)
 
 
+def test_a_settings_change_mid_stream_changes_the_data_of_a_sample_played_again(sensor):
+    """The packed data of a looped source sample are reused only under the same
+    settings: the loop's second pass equals the first, and after the axes change
+    the same sample streams in the new axes."""
+    start(sensor)
+    p = ts.ResponseParser(ts.DRIVER_HEADER, stream_size=40)
+    loop = len(sensor.source) / sensor.source.rate  # seconds
+    first = [r.data for r in p.feed(sensor.stream(100.5)) if r.is_stream]
+    sensor.stream(100.0 + loop - 0.01)
+    again = [r.data for r in p.feed(sensor.stream(100.5 + loop)) if r.is_stream]
+    assert again[-50:] == first[-50:]
+    bare(sensor, "set_axis_directions", 0x00, now=100.5 + loop)
+    turned = [r for r in p.feed(sensor.stream(101.0 + loop)) if r.is_stream]
+    i = int(round((turned[0].timestamp / 1e6) * sensor.source.rate)) % len(sensor.source)
+    gyro = ts.parse_stream_data(turned[0].data, ts.DRIVER_SLOTS)[4:7]
+    np.testing.assert_allclose(gyro, sensor.source.gyro[i] * [-1, 1, 1], rtol=1e-6)
+
+
 def test_natural_axes_are_left_handed_x_right(sensor):
     bare(sensor, "set_axis_directions", 0x00)
     gx, gy, gz = struct.unpack(">3f", bare(sensor, "get_corrected_gyro"))

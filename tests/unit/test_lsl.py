@@ -35,6 +35,7 @@ def known_frame(meta: dict) -> PoseFrame:
         q = np.array([j + 1.0, 0.1, -0.2 * j, 0.01 * j * j])
         rot += list(q / np.linalg.norm(q))
     fields = dict(wire.FIELDS["pose"], v=1, seq=7, session=meta["session"], t_capture_ns=1_800_000_000_123_456_789,
+                  t_sample_ns=1_800_000_000_103_456_789,
                   root_position=[1.25, 0.93, -3.5], heading=-2.75, phase=12, confidence=0.625, contacts=[0.875, 0.0625])
     skeleton = Skeleton.from_meta(wire.Message("ped01", "meta", meta))
     return PoseFrame("ped01", meta["session"], 7, skeleton, array("f", rot), array("f"), fields, 0)
@@ -163,10 +164,13 @@ def test_the_bridge_makes_keeps_and_replaces_outlets(meta):
     for restarted in (dict(meta, session="new", sensor_serial=""), dict(meta, session="new", sensor_serial="1234ABCD")):
         bridge.on_meta(wire.Message("ped01", "meta", restarted))
         assert bridge.outlets["ped01"] is first  # a daemon restart keeps the stream
-    # Frames completed by one sample share its capture time: the stamps still increase.
+    # Stamped with the frame's instant (t_sample_ns); two frames of one instant still increase.
     bridge.on_pose(frame)
     bridge.on_pose(frame)
-    assert first.pushed == 2 and first.last_ts == pytest.approx(clock(frame.fields["t_capture_ns"]) + 1e-6, abs=1e-9)
+    assert first.pushed == 2 and first.last_ts == pytest.approx(clock(frame.fields["t_sample_ns"]) + 1e-6, abs=1e-9)
+    older = PoseFrame("ped01", "s", 0, frame.skeleton, frame.rotations, frame.posterior, dict(frame.fields, t_sample_ns=0), 0)
+    bridge.on_pose(older)  # a daemon before t_sample_ns: its capture time (20 ms later)
+    assert first.pushed == 3 and first.last_ts == pytest.approx(clock(frame.fields["t_capture_ns"]), abs=1e-9)
     bridge.on_pose(PoseFrame("ped02", "s", 0, frame.skeleton, frame.rotations, frame.posterior, frame.fields, 0))
     assert set(bridge.outlets) == {"ped01"}  # not a subject asked for
     wider = dict(meta, sensor_serial="1234ABCD", joints=meta["joints"] + ["jaw"], parents=meta["parents"] + [12],

@@ -75,7 +75,7 @@ def test_a_long_silence_resets_on_the_first_frame_after_it(small_model, stream):
 
 
 def _frame_key(f):
-    return (f.seq, f.sensor_time, f.capture_ns, f.samples, f.flags, f.epoch, f.features.tobytes(), f.pose.rotations.tobytes(), f.pose.root_position.tobytes())
+    return (f.seq, f.sensor_time, f.capture_ns, f.sample_ns, f.samples, f.flags, f.epoch, f.features.tobytes(), f.pose.rotations.tobytes(), f.pose.root_position.tobytes())
 
 
 def test_batches_of_samples_give_the_frames_of_one_by_one(small_model, stream):
@@ -98,7 +98,7 @@ def test_batches_of_samples_give_the_frames_of_one_by_one(small_model, stream):
     # A short gap's empty frames each carry their own pose (a list of frames
     # made before any was used would all have shown the last one's).
     gap = [k for k in expected[85:100]]
-    assert len({k[7] for k in gap}) == len(gap)
+    assert len({k[8] for k in gap}) == len(gap)
 
 
 def test_next_frame_at_is_where_the_open_bin_ends(small_model, stream):
@@ -159,3 +159,19 @@ def test_the_models_anti_alias_filter_runs_in_the_daemon_at_the_sensors_rate(sma
     assert features.anti_alias_hz == 8.0 and Pipeline(model, sample_rate=200.0).decimator.prefilter is not None
     with pytest.raises(ConfigError, match="above 16 Hz"):
         Pipeline(model, sample_rate=15.0)
+
+
+def test_a_frames_sample_time_is_its_instant_through_the_clock_map_not_its_arrival(small_model, stream):
+    """Receive times delayed by up to 40 ms at random (a loaded host) move each
+    frame's capture time with them; its sample time is the frame's label on the
+    host's clock through the samples' mapped times (here: 2 s + sensor time,
+    exactly), whatever the delays."""
+    rng = np.random.default_rng(3)
+    delays = rng.uniform(0.0, 40e6, size=len(stream.t)).astype(np.int64)
+    source = (ImuSample(float(t), int(2e9 + t * 1e9), int(2e9 + t * 1e9) + int(delays[i]), stream.accel[i], stream.gyro[i], stream.quat[i])
+              for i, t in enumerate(stream.t))
+    frames = run(Pipeline(small_model[0], sample_rate=200.0), source)
+    label_ns = np.array([2e9 + f.sensor_time * 1e9 for f in frames])
+    assert np.abs(np.array([f.sample_ns for f in frames]) - label_ns).max() <= 1.0
+    late = np.array([f.capture_ns for f in frames]) - label_ns
+    assert late.min() > 0 and np.ptp(late) > 20e6  # arrivals: after the label, and scattered

@@ -84,10 +84,10 @@ def test_phase_spread_is_each_phases_residual_spread_over_the_models(which, defa
 def test_emission_widths_differ_by_phase_and_respect_the_mount_tolerance(default_model):
     names = default_model.meta["imu_features"]["names"]
     up = [i for i, name in enumerate(names) if name.startswith("up_")]
-    widths = 1.0 / Reconstructor(default_model, RuntimeConfig(mount_tolerance_deg=6.0))._inv_sigma  # (Q, D)
+    widths = 1.0 / Reconstructor(default_model, RuntimeConfig(estimator="hmm", mount_tolerance_deg=6.0))._inv_sigma  # (Q, D)
     assert widths[:, up].min() >= np.sin(np.radians(6.0)) - 1e-12
     assert widths[:, 0].max() > 1.3 * widths[:, 0].min()  # phases differ (phase_widths 0.5)
-    single = 1.0 / Reconstructor(default_model, RuntimeConfig(phase_widths=0.0))._inv_sigma
+    single = 1.0 / Reconstructor(default_model, RuntimeConfig(estimator="hmm", phase_widths=0.0))._inv_sigma
     np.testing.assert_allclose(single, np.broadcast_to(single[0], single.shape))  # 0: one width for all
 
 
