@@ -382,7 +382,7 @@ def check_resources(config: DaemonConfig, where: str = "config") -> None:
         except ModelError as e:
             mistakes.append(f"runtime.estimator: {config.runtime.estimator!r} with the model {config.model.path}: {e}")
         try:
-            ImuFeatureConfig.of_model(model.meta).prefilter(3, config.sensor.rate_hz)
+            ImuFeatureConfig.of_meta(model.meta).prefilter(3, config.sensor.rate_hz)
         except ValueError as e:
             mistakes.append(f"sensor.rate_hz {config.sensor.rate_hz:g}: the model {config.model.path}'s anti-alias filter: {e}")
     curve = config.curve

@@ -441,7 +441,7 @@ class EmulatedSensor:
         body = ts.format_ascii_values(values) if values else b""
         if not (request.header and self.settings.header_bits):
             return body
-        layout = ts.HeaderLayout(self.settings.header_bits)
+        layout = _layout(self.settings.header_bits)
         fields = layout.unpack(self._header(request.command.id, ok, body, now))
         head = ts.format_ascii_values(tuple(fields[n] for n, _ in layout.fields))
         return head.rstrip(b"\r\n") + b"," + body if body else head

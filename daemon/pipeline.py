@@ -46,8 +46,8 @@ class Frame:
         Host monotonic ns at which the sample that completed the frame was read.
     sample_ns : int
         The frame's instant (``sensor_time``) on the host's monotonic clock,
-        through the sensor-clock map: the completing sample's mapped time less
-        the sensor time between the frame's label and that sample.
+        through the sensor-clock map: the mapped time of the last sample before
+        the completing one, less the sensor time between the label and it.
     samples : int
         Sensor samples averaged into the frame (0: none arrived in its bin).
     features : ndarray, shape (D,)
@@ -102,7 +102,7 @@ class Pipeline:
 
     def __init__(self, model: HierarchicalModel, runtime: RuntimeConfig | None = None, *, sample_rate: float) -> None:
         self.model = model
-        self.features = ImuFeatureConfig.of_model(model.meta)
+        self.features = ImuFeatureConfig.of_meta(model.meta)
         self.reconstructor = Reconstructor(model, runtime or RuntimeConfig())
         self._c = self.features.sample_channels
         # Decimated together: the feature channels, then the sensor's forward axis
@@ -118,7 +118,7 @@ class Pipeline:
         self.epoch = 0
         self._reset_pending = True
         self._discontinuities = 0
-        self._mapped = (0.0, 0)  # the last sample's sensor time (s) and its host time (ns) through the clock map
+        self._mapped = (0.0, 0)  # the last pushed sample's sensor time (s) and its host time (ns) through the clock map
         self.empty_frames = 0
         """Frames whose bin held no sample."""
 
@@ -164,7 +164,8 @@ class Pipeline:
             out = self.decimator.push(self._t, rows[i : i + 1])
             # Bins closed by a discontinuity are from before the silence: stepped
             # first, then the belief is reset for the first frame after it.
-            self._frames(out, sample, emit)
+            self._frames(out, sample.receive_ns, emit)
+            self._mapped = (sample.sensor_time, sample.host_time_ns)
             if self.decimator.discontinuities != self._discontinuities:
                 self._discontinuities = self.decimator.discontinuities
                 self.reset()
@@ -178,15 +179,12 @@ class Pipeline:
     def flush(self, now_ns: int, emit: Emit) -> None:
         """Close the open bin now (the sensor went silent: its last frame should
         not wait for the next sample, which may never come); ``emit`` its frame."""
-        self._frames(self.decimator.flush(), None, emit, now_ns)
+        self._frames(self.decimator.flush(), now_ns, emit)
 
-    def _frames(self, out: Frames, sample: ImuSample | None, emit: Emit, now_ns: int = 0) -> None:
-        """Emit ``out``'s frames, completed by ``sample``'s arrival (None: by a flush at ``now_ns``)."""
-        if sample is not None:
-            capture_ns = sample.receive_ns
-            self._mapped = (sample.sensor_time, sample.host_time_ns)
-        else:
-            capture_ns = now_ns
+    def _frames(self, out: Frames, capture_ns: int, emit: Emit) -> None:
+        # Each frame's instant through the map of the sample before the one that
+        # closed it: the last of its bin, or, for bins a discontinuity closed, the
+        # last before the silence (not one of the new time base).
         # One at a time: a frame's pose is a view of the reconstructor's buffers,
         # which the next frame overwrites (a list of several, as after a short
         # gap, would all have carried the last one's pose).

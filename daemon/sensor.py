@@ -84,8 +84,9 @@ class _Stream2x:
 
     def __init__(self, port: serial.SerialBase, parser: ts.ResponseParser, early: list[ts.Response]) -> None:
         self.port, self.parser, self._early = port, parser, early
-        # A read waits for a whole packet (or takes what is waiting): one wake-up
-        # per packet, not one for its first byte and another for the rest.
+        # A read waits for the rest of a packet (or takes what is waiting): one
+        # wake-up per packet, not one for its first byte and another for the rest;
+        # never for bytes of the next packet (that would hold this one a period back).
         self._packet = parser.layout.size + (parser.stream_size or 0)
 
     @property
@@ -99,7 +100,8 @@ class _Stream2x:
     def poll(self) -> list[tuple[int, tuple]]:
         """Packets read within one port timeout (first those that came with the start ack)."""
         responses, self._early = self._early, []
-        responses += [r for r in self.parser.feed(self.port.read(max(self._packet, self.port.in_waiting))) if r.is_stream]
+        want = max(self._packet - self.parser.pending(), self.port.in_waiting, 1)
+        responses += [r for r in self.parser.feed(self.port.read(want)) if r.is_stream]
         return [(r.timestamp or 0, struct.unpack(STREAM_FORMAT, r.data)) for r in responses]
 
 
@@ -586,12 +588,22 @@ class ThreeSpaceSensor:
                 if due is not None and self._last_time is not None:
                     if due <= self._last_time + 1e-9:  # passed: the frame after the last sample's
                         due += (np.floor((self._last_time - due) * FRAME_RATE + 1e-6) + 1.0) / FRAME_RATE
-                    earliest = self._clock.earliest_ns(due)
-                    if earliest is not None and earliest - early_ns > now_ns:
-                        self._stop.wait(min((earliest - early_ns - now_ns) / 1e9, self.stall_timeout / 2))
+                    self._nap(due, now_ns, early_ns)
             elif time.monotonic() - last_packet > self.stall_timeout:
                 self._own.stalls += 1
                 raise DeviceError(f"no stream packet for {self.stall_timeout:.1f} s (sensor stopped or overflowed)")
+
+    def _nap(self, due: float, received_ns: int, early_ns: float) -> None:
+        """Sleep until ``early_ns`` before a sample stamped ``due`` (sensor s) can
+        arrive, at most a frame; not at all while packets arrive earlier than the
+        map says they can (a clock that stepped, a map not yet caught up: it is
+        no bound then)."""
+        earliest, last = self._clock.earliest_ns(due), self._clock.earliest_ns(self._last_time)
+        if earliest is None or received_ns < last - early_ns:
+            return
+        nap = (earliest - early_ns - time.monotonic_ns()) / 1e9
+        if nap > 0:
+            self._stop.wait(min(nap, 1.0 / FRAME_RATE))
 
     def _on_packet(self, timestamp: int, values: tuple, receive_ns: int) -> None:
         """One stream packet: u32 sensor timestamp (us) and its ten values

@@ -244,7 +244,7 @@ class HeaderLayout:
         raise KeyError(name)
 
     def pack(self, **values: int) -> bytes:
-        return struct.pack(self.format, *(values[name] for name, _ in self.fields))
+        return self._struct.pack(*(values[name] for name in self._names))
 
     def unpack(self, data: bytes, offset: int = 0) -> dict[str, int]:
         return dict(zip(self._names, self._struct.unpack_from(data, offset)))

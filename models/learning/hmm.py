@@ -53,10 +53,10 @@ from gaitcast.models.runtime.network import check_network, has_network
 
 MODEL_KIND = "gaitcast-hierarchical-hmm"
 
-# name -> (dtype, ndim): what a model file must hold, checked on load.
 FORWARD_TABLES = ("state_x", "state_y", "state_frame", "gauss_gain", "gauss_mu_x", "gauss_cond_var")
 """The arrays only the HMM's forward pass and its interpolation read (per state, per aligned frame)."""
 
+# name -> (dtype, ndim): what a model file must hold, checked on load.
 SCHEMA: dict[str, tuple[str, int]] = {
     "state_y": ("<f2", 2),
     "state_x": ("<f2", 2),

@@ -109,7 +109,7 @@ class TrainConfig:
             sensor=sensor.get("training_sensor", "ideal"),
             misalign_deg=float(sensor.get("training_noise_parameters", {}).get("misalign_deg", 0.0)),
             motion_cutoff_hz=float(sensor.get("motion_cutoff_hz", 0.0)),
-            features=ImuFeatureConfig.of_model(meta),
+            features=ImuFeatureConfig.of_meta(meta),
             placement=SensorPlacement(**{k: tuple(v) if isinstance(v, list) else v for k, v in sensor["placement"].items()}),
             segmentation=SegmentationConfig(contacts=contacts, **stored),
         )

@@ -84,6 +84,10 @@ def chi2_survival(x: np.ndarray, dof: int) -> np.ndarray:
     return np.clip(total, 0.0, 1.0)
 
 
+def _i64(values: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(values, dtype=np.int64)
+
+
 def resolve_estimator(model: HierarchicalModel, estimator: str) -> str:
     """``"hmm"`` or ``"learned"``: what ``estimator`` (:data:`ESTIMATORS`) runs on ``model``.
 
@@ -210,9 +214,8 @@ def sparse_layout(plan: ForwardPlan) -> SparseLayout:
     """The sparse forward step's layout of the transitions ``plan``
     (:func:`gaitcast.models.learning.hmm.forward_plan`)."""
     k = kernels
-    i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
-    starts = i64(plan.segment_start)
-    lengths = i64(plan.last) - starts + 1
+    starts = _i64(plan.segment_start)
+    lengths = _i64(plan.last) - starts + 1
     g, s = len(starts), int(lengths.sum())
     interior = g + np.cumsum(lengths - 1) - (lengths - 1)  # where each segment's interior states begin
     segment_of = np.repeat(np.arange(g), lengths - 1)
@@ -227,7 +230,7 @@ def sparse_layout(plan: ForwardPlan) -> SparseLayout:
     segments[:, k.SEG_OWN_GROUP], segments[:, k.SEG_NEXT_GROUP] = plan.own_group, plan.next_group
     return SparseLayout(
         order=order, rank=rank, segments=segments, split=np.ascontiguousarray(plan.split, dtype=np.float64),
-        phase_next=i64(plan.phase_next), per_phase=i64(plan.per_phase), per_behaviour=i64(plan.per_behaviour), per_group=i64(plan.per_group),
+        phase_next=_i64(plan.phase_next), per_phase=_i64(plan.per_phase), per_behaviour=_i64(plan.per_behaviour), per_group=_i64(plan.per_group),
     )
 
 
@@ -557,10 +560,9 @@ class Reconstructor:
         self.estimator = resolve_estimator(model, config.estimator)
         """The estimator running: ``"hmm"`` or ``"learned"``."""
         a = model.arrays
-        i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
-        self._segment_phase = i64(a["segment_phase"])
-        self._segment_take = i64(a["segment_take"])
-        self._phase_next = i64(a["phase_next"])
+        self._segment_phase = _i64(a["segment_phase"])
+        self._segment_take = _i64(a["segment_take"])
+        self._phase_next = _i64(a["phase_next"])
         pf = model.meta["pose_features"]
         self.n_rot = int(pf["rotations"])
         self.columns = PoseColumns.of(model)
@@ -583,7 +585,7 @@ class Reconstructor:
         self._scratch = np.zeros(20)
         self._blend_scratch = np.zeros(8)
         # Skeleton for root motion and foot clean-up.
-        self._parents = i64(a["skeleton_parents"])
+        self._parents = _i64(a["skeleton_parents"])
         self._offsets = np.ascontiguousarray(a["skeleton_offsets"], dtype=np.float64)
         names = list(model.meta["skeleton"]["names"])
         joint = model.joint_index
@@ -627,7 +629,6 @@ class Reconstructor:
         if "state_x" not in a:
             raise ModelError("this model was loaded without the HMM's tables (for the learned estimator only): load it whole for the estimator `hmm`")
         plan = forward_plan(model, config.take_continuity)
-        i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
         self._plan = plan.kernel_args()
         t = model.transitions
         self._frame_moves = (float(t.frame_self), float(t.frame_next), float(t.frame_skip))
@@ -649,8 +650,8 @@ class Reconstructor:
         self._log_norm = float(-0.5 * widths.shape[1] * np.log(2 * np.pi))
         self._gain = np.ascontiguousarray(a["gauss_gain"], dtype=np.float32)
         self._state_q = model.aligned_frames()
-        self._segment_start = i64(a["segment_start"])
-        self._segment_length = i64(a["segment_length"])
+        self._segment_start = _i64(a["segment_start"])
+        self._segment_length = _i64(a["segment_length"])
         s, g, p = model.num_states, len(self._segment_start), len(self._phase_next)
         self._alpha = np.full(s, 1.0 / s)
         self._pred = np.zeros(s)
@@ -683,8 +684,8 @@ class Reconstructor:
         self._cand_y = np.empty((self.k, d), dtype=np.float32)
         # The reactive loop: the candidates' interpolated model one frame ahead
         # (the per-state arrays only when it is on: 0.8 MB a daemon on the default model).
-        self._state_frame = i64(a["state_frame"]) if config.reactive else np.zeros(0, dtype=np.int64)
-        self._state_segment = i64(a["state_segment"]) if config.reactive else np.zeros(0, dtype=np.int64)
+        self._state_frame = _i64(a["state_frame"]) if config.reactive else np.zeros(0, dtype=np.int64)
+        self._state_segment = _i64(a["state_segment"]) if config.reactive else np.zeros(0, dtype=np.int64)
         self._next_state = np.full(self.k, -1, dtype=np.int64)
         self._react_mu = np.zeros(d)
         self._react_inv_sigma = np.ones(d)

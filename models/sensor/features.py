@@ -60,7 +60,7 @@ class ImuFeatureConfig:
     anti_alias_order: int = 2
 
     @classmethod
-    def of_model(cls, meta: dict) -> ImuFeatureConfig:
+    def of_meta(cls, meta: dict) -> ImuFeatureConfig:
         """The features a model was trained on, from its meta (defaults for what an older model does not say)."""
         stored = meta["imu_features"]
         return cls(

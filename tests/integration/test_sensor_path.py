@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import select
+import struct
 import subprocess
 import sys
 import threading
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+import serial
 
 from gaitcast.daemon.sensor import SensorState, ThreeSpaceSensor
 from gaitcast.models.sensor.decimate import Decimator
@@ -330,3 +332,35 @@ def test_the_clock_map_stays_true_under_the_fault_line(emulator):
         summary = json.loads(out)
         assert summary["corrupt"] > 0 and summary["clock"]["windows"] >= 20, summary
         assert abs(summary["drift_ppm"] - drift) <= 20.0, summary
+
+
+def test_a_packet_split_across_reads_is_handed_over_when_its_last_byte_arrives():
+    """A real pty and pyserial port: half a stream packet, then the rest. The
+    second read waits for the rest only, not for a whole packet's worth of bytes
+    (which would hold the packet until the next one's first bytes came: a sample
+    period late, a port timeout at a low rate)."""
+    from gaitcast.daemon.sensor import STREAM_FORMAT, _Stream2x
+    from gaitcast.protocol import threespace as ts
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    tty.setraw(master)
+    port = serial.serial_for_url(os.ttyname(slave), baudrate=115200, timeout=1.0)
+    try:
+        size = struct.calcsize(STREAM_FORMAT)
+        data = struct.pack(STREAM_FORMAT, *range(10))
+        layout = ts.HeaderLayout(ts.DRIVER_HEADER)
+        header = layout.pack(success=0, timestamp=123_456, echo=ts.STREAM_ECHO, checksum=ts.checksum(data), length=size)
+        packet = header + data
+        stream = _Stream2x(port, ts.ResponseParser(ts.DRIVER_HEADER, size), [])
+        os.write(master, packet[:20])
+        assert stream.poll() == []  # what came within the port's timeout: not a packet yet
+        os.write(master, packet[20:])
+        started = time.monotonic()
+        got = stream.poll()
+        assert time.monotonic() - started < 0.5, "waited for bytes beyond the packet"
+        assert got == [(123_456, struct.unpack(STREAM_FORMAT, data))]
+    finally:
+        port.close()
+        os.close(master)
+        os.close(slave)

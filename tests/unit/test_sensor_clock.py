@@ -165,3 +165,32 @@ def test_ten_minutes_of_a_faulty_line_keep_the_clock_true(drift, faults, filter_
     assert abs(clock.drift_ppm - drift) <= tolerance_ppm, clock.drift_ppm
     assert worst < 1.0, worst
     assert clock.windows == 30 and clock.residual_us < 1000.0  # below a filter tick's sawtooth
+
+
+def test_a_reader_naps_until_just_before_the_frames_sample_unless_packets_beat_the_map():
+    """ThreeSpaceSensor._nap: with a fitted map it sleeps until NAP_MARGIN_S before
+    the frame-completing sample can arrive (never more than a frame); a packet that
+    arrived earlier than the map allows (a clock that stepped) means the map is no
+    bound, and it does not sleep at all."""
+    import time
+
+    from gaitcast.daemon.sensor import NAP_MARGIN_S, ThreeSpaceSensor
+
+    sensor = ThreeSpaceSensor("/dev/null", rate=200.0)
+    base = time.monotonic_ns() - 5_000_000_000  # sensor time 0 five seconds ago, 1 ms transport
+    for i in range(800):
+        sensor._clock.update(i / 200.0, base + int(i / 200.0 * 1e9) + 1_000_000)
+    assert sensor._clock.earliest_ns(1.0) is not None
+    now_s = (time.monotonic_ns() - base) / 1e9
+    sensor._last_time = now_s
+    due = now_s + 0.030  # the frame's sample: 30 ms from now
+    started = time.monotonic()
+    sensor._nap(due, base + int(now_s * 1e9) + 1_000_000, NAP_MARGIN_S * 1e9)
+    slept = time.monotonic() - started
+    assert 0.030 - NAP_MARGIN_S - 0.002 < slept < 0.030 - NAP_MARGIN_S + 0.030, slept  # (a loaded host oversleeps)
+    started = time.monotonic()
+    sensor._nap(due, base + int(now_s * 1e9) - 50_000_000, NAP_MARGIN_S * 1e9)  # 50 ms before the map's bound
+    assert time.monotonic() - started < 0.012  # a nap would be 20 ms
+    started = time.monotonic()
+    sensor._nap(now_s + 5.0, base + int(now_s * 1e9) + 1_000_000, NAP_MARGIN_S * 1e9)  # never longer than a frame
+    assert time.monotonic() - started < 1 / 30 + 0.030
