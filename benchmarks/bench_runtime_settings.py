@@ -25,8 +25,9 @@ from gaitcast.models.motion.samples import resolve_bvh, resolve_model
 from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig
 
 SETTINGS = {
-    "before take continuity (take_continuity = 0)": RuntimeConfig(take_continuity=0.0),
-    "current defaults": RuntimeConfig(),
+    # The HMM's settings: on a model with a learned estimator "auto" would run that one.
+    "before take continuity (take_continuity = 0)": RuntimeConfig(estimator="hmm", take_continuity=0.0),
+    "current defaults": RuntimeConfig(estimator="hmm"),
 }
 
 
