@@ -135,7 +135,8 @@ class PoseColumns:
             if part in pf:
                 found[part] = start
                 start += int(pf[part])
-        return cls(**{f: found.get(f, -1) for f in cls.__dataclass_fields__ if f != "width"}, width=start)
+        found["width"] = start
+        return cls(**{f: found.get(f, -1) for f in cls.__dataclass_fields__})
 
 
 def emission_sigma(model: HierarchicalModel, factor: float | None) -> np.ndarray:
@@ -705,22 +706,22 @@ class Reconstructor:
 
     def reset(self, position: np.ndarray | None = None, heading: float = 0.0) -> None:
         """Forget the past: the prior again, root at ``position`` facing ``heading``."""
-        if self._sparse:
-            kernels.uniform_mass(self._alpha, self._active, self._counts, len(self._segments))
-        elif self.estimator == "hmm":
-            self._alpha[:] = 1.0 / len(self._alpha)
+        if self.estimator == "hmm":
+            if self._sparse:
+                kernels.uniform_mass(self._alpha, self._active, self._counts, len(self._segments))
+            else:
+                self._alpha[:] = 1.0 / len(self._alpha)
+            self._next_state[:] = -1  # no interpolated model before the first frame
+        else:
+            self._net.reset()
         self._frames = 0
         self._informative = 0
         self._root.reset(position, heading)
         self._confidence = 1.0
         self._leader = -1
         self._locked[:] = False
-        if self.estimator == "hmm":
-            self._next_state[:] = -1  # no interpolated model before the first frame
         self._offset[:] = 0.0
         self._offset[0 : self.n_rot : 4] = 1.0
-        if self.estimator == "learned":
-            self._net.reset()
 
     def re_anchor(self, position: np.ndarray | None = None, heading: float = 0.0) -> None:
         """Put the root at ``position`` (metres, world; None: the origin) facing
