@@ -84,8 +84,8 @@ def main(argv: list[str] | None = None, prog: str = "gaitcast run") -> int:
     return 0
 
 
-def gaitcastd() -> int:
-    """Entry point of ``gaitcastd`` (the same as ``gaitcast run``, for units)."""
-    from gaitcast.cli import run_command
+def gaitcastd() -> None:
+    """Entry point of ``gaitcastd`` (the same as ``gaitcast run``, for units); ends the process."""
+    from gaitcast.cli import exit_at_once, run_command
 
-    return run_command("run", sys.argv[1:])
+    exit_at_once(run_command("run", sys.argv[1:]))

@@ -23,7 +23,7 @@ from gaitcast.errors import ConfigError
 from gaitcast.models.learning.hmm import HierarchicalModel
 from gaitcast.models.runtime.reconstructor import Pose, Reconstructor, RuntimeConfig
 from gaitcast.models.sensor.decimate import Decimator, Frames
-from gaitcast.models.sensor.features import FRAME_RATE, ImuFeatureConfig, imu_frame_features, imu_sample_channels, sensor_forward, sensor_yaw
+from gaitcast.models.sensor.features import FRAME_RATE, ImuFeatureConfig, imu_frame_features, sample_rows, sensor_yaw
 from gaitcast.protocol.wire import FLAG_LOW_CONFIDENCE, FLAG_NO_SAMPLES, FLAG_RESET, LOW_CONFIDENCE
 
 MAX_GAP_S = 0.5
@@ -113,6 +113,7 @@ class Pipeline:
             raise ConfigError(f"the model's anti-alias filter: {e}") from None
         self.decimator = Decimator(self._c + 3, FRAME_RATE, max_gap=MAX_GAP_S, prefilter=prefilter)
         self._t = np.zeros(1)
+        self._rows = np.empty((64, self._c + 3))  # a read's samples' channels (grown if a read brings more)
         self._y = np.full(self._c, np.nan)
         self.seq = 0
         self.epoch = 0
@@ -126,6 +127,7 @@ class Pipeline:
         """Compile or load the kernels before the first sample (see Reconstructor.warm_up)."""
         self.reconstructor.warm_up()
         imu_frame_features(np.zeros((1, self._c)), self.features)
+        sample_rows(np.zeros((1, 10)), self.features.gravity_direction, self._rows)
         if self.decimator.prefilter is not None:
             self.decimator.prefilter.warm_up()
 
@@ -154,11 +156,10 @@ class Pipeline:
         it on every sample)."""
         if not samples:
             return
-        accel = np.array([s.accel for s in samples])
-        quats = np.array([s.quat for s in samples])
-        rows = np.empty((len(samples), self._c + 3))
-        rows[:, : self._c] = imu_sample_channels(accel, np.array([s.gyro for s in samples]), quats, self.features)
-        rows[:, self._c :] = sensor_forward(quats)
+        if len(samples) > len(self._rows):
+            self._rows = np.empty((2 * len(samples), self._c + 3))
+        rows = self._rows
+        sample_rows(np.array([(*s.accel, *s.gyro, *s.quat) for s in samples], dtype=np.float64), self.features.gravity_direction, rows)
         for i, sample in enumerate(samples):
             self._t[0] = sample.sensor_time
             out = self.decimator.push(self._t, rows[i : i + 1])

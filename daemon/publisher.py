@@ -94,7 +94,9 @@ class Publisher:
         before any other message can reach the new subscriber. Returns how many new
         subscriptions were heard."""
         new = 0
-        while True:
+        # Asked first: a receive that finds nothing raises, and that costs more
+        # than the question on every turn of the main loop.
+        while self.socket.get(zmq.EVENTS) & zmq.POLLIN:
             try:
                 msg = self.socket.recv(zmq.NOBLOCK)
             except zmq.Again:

@@ -59,7 +59,6 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import numpy as np
 
 from gaitcast.daemon.sensor import ImuSample, SensorInfo
 from gaitcast.errors import DataError, GaitcastError
@@ -611,7 +610,7 @@ class RecordingReader:
                     if tag == TAG_SAMPLE:
                         v = unpack_from(block, b)
                         st.samples += 1
-                        yield ImuSample(v[0], v[1], v[2], np.array(v[3:6]), np.array(v[6:9]), np.array(v[9:13]))
+                        yield ImuSample(v[0], v[1], v[2], v[3:6], v[6:9], v[9:13])
                     elif tag == TAG_FLUSH:
                         st.flushes += 1
                         yield Flush(_FLUSH.unpack_from(block, b)[0])

@@ -38,6 +38,7 @@ import termios
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Protocol
 
@@ -135,20 +136,23 @@ class ImuSample:
         The sample time on the host's monotonic clock (``time.monotonic_ns``).
     receive_ns : int
         When the packet was read from the port (host monotonic ns).
-    accel : ndarray, shape (3,)
+    accel : sequence of 3 floats
         Specific force, m/s^2, sensor frame.
-    gyro : ndarray, shape (3,)
+    gyro : sequence of 3 floats
         Angular rate, rad/s, sensor frame.
-    quat : ndarray, shape (4,)
+    quat : sequence of 4 floats
         Sensor orientation (untared), w-first.
+
+    The reader makes them tuples (a numpy array per value and packet is most of
+    a packet's cost at 200 Hz); any sequence of floats will do.
     """
 
     sensor_time: float
     host_time_ns: int
     receive_ns: int
-    accel: np.ndarray
-    gyro: np.ndarray
-    quat: np.ndarray
+    accel: Sequence[float]
+    gyro: Sequence[float]
+    quat: Sequence[float]
 
 
 @dataclass(frozen=True)
@@ -617,9 +621,9 @@ class ThreeSpaceSensor:
             sensor_time=t,
             host_time_ns=self._clock.update(t, receive_ns),
             receive_ns=receive_ns,
-            accel=np.array((ax, ay, az)) * GRAVITY,
-            gyro=np.array((gx, gy, gz)),
-            quat=np.array((w, x, y, z)),
+            accel=(ax * GRAVITY, ay * GRAVITY, az * GRAVITY),
+            gyro=(gx, gy, gz),
+            quat=(w, x, y, z),
         )
         self._last_sample_ns = receive_ns
         self._last_time = t

@@ -1,5 +1,3 @@
-import sys
+from gaitcast.cli import entry
 
-from gaitcast.cli import main
-
-sys.exit(main())
+entry()

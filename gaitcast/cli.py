@@ -87,6 +87,40 @@ def main(argv: list[str] | None = None) -> int:
     return run_command(name, rest)
 
 
+# Commands that close everything they own before they return (the daemon: its
+# recording synced, its sockets closed with their linger), so their process may
+# end without the interpreter's teardown, which here unloads the compiled kernels
+# for a quarter of a second (over a second on a loaded machine): a stop that
+# systemd and operators wait for.
+EXIT_AT_ONCE = frozenset({"run"})
+
+
+def entry() -> None:
+    """The console script's entry point (``gaitcast``, ``python -m gaitcast``):
+    :func:`main`, then the exit (at once for :data:`EXIT_AT_ONCE`)."""
+    argv = sys.argv[1:]
+    code = main(argv)
+    if argv and argv[0] in EXIT_AT_ONCE:
+        exit_at_once(code)
+    sys.exit(code)
+
+
+def exit_at_once(code: int) -> None:
+    """End the process now with ``code``: ZeroMQ's queued messages get their
+    sockets' linger (``destroy`` closes any socket left open), output and logs are
+    flushed, then ``os._exit`` skips the interpreter's teardown."""
+    import zmq
+
+    zmq.Context.instance().destroy(linger=200)
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said
+            pass
+    os._exit(code)
+
+
 def run_command(name: str, rest: list[str]) -> int:
     """Run sub-command ``name`` with its arguments; returns the exit code."""
     configure_logging()

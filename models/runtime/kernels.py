@@ -62,6 +62,8 @@ the filtered mass differs from the dense one by rounding. The table ``segments``
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -161,6 +163,32 @@ def predict(
             out[segment_start[g]] += share
 
 
+# exp(x) for x <= 0 (the emissions' weights): Cody-Waite reduction x = k ln 2 + r,
+# |r| <= ln 2 / 2, a degree-12 Taylor polynomial for e^r (truncation below 1e-15),
+# 2^k from a table. Inlined by the compiler where libm's exp is a call per value:
+# a third of the sparse update's time on the default model (no SVML in numba's
+# PyPI build).
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_POW2 = np.array([2.0 ** k for k in range(-1022, 2)])  # 2^k at index k + 1022
+_EXP_TAYLOR = np.array([1.0 / math.factorial(n) for n in range(12, -1, -1)])  # highest power first
+
+
+@njit(cache=True, fastmath=True)
+def exp_nonpositive(x: float) -> float:
+    """``exp(x)`` for ``x <= 0`` (to a few units in the last place; 0 below -708,
+    where ``exp`` leaves the normal range)."""
+    if x < -708.0:
+        return 0.0
+    k = np.floor(x * _LOG2E + 0.5)
+    r = (x - k * _LN2_HI) - k * _LN2_LO
+    p = _EXP_TAYLOR[0]
+    for n in range(1, _EXP_TAYLOR.shape[0]):
+        p = p * r + _EXP_TAYLOR[n]
+    return p * _POW2[int(k) + 1022]
+
+
 @njit(cache=True, fastmath=True)
 def update(
     pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, row: np.ndarray, log_det: np.ndarray, beam: float, z: np.ndarray, alpha: np.ndarray,
@@ -226,7 +254,7 @@ def update(
     c = 0.0
     for i in range(s):
         if z[i] >= 0.0:
-            v = pred[i] * np.exp(-0.5 * (z[i] + 2.0 * log_det[row[i]] - emin))
+            v = pred[i] * exp_nonpositive(-0.5 * (z[i] + 2.0 * log_det[row[i]] - emin))
             alpha[i] = v
             c += v
         else:
@@ -520,7 +548,8 @@ def interpolate(
 @njit(cache=True)
 def gather(rows: np.ndarray, source: np.ndarray, out: np.ndarray) -> None:
     """``out[k] = source[rows[k]]`` for the uint16 bit patterns of float16 rows,
-    converted to float32 (numba has no float16; IEEE half precision by hand).
+    converted to float32 (numba has no float16; IEEE half precision by hand, bit
+    by bit: exact).
 
     Parameters
     ----------
@@ -528,22 +557,23 @@ def gather(rows: np.ndarray, source: np.ndarray, out: np.ndarray) -> None:
     source : (S, X) uint16
         A float16 array viewed as uint16.
     out : (K, X) float32
-        Written.
+        Written (C-contiguous).
     """
+    bits = out.view(np.uint32)
     for k in range(rows.shape[0]):
         r = rows[k]
         for j in range(source.shape[1]):
-            h = np.int64(source[r, j])
-            sign = -1.0 if h & 0x8000 else 1.0
+            h = np.uint32(source[r, j])
+            sign = (h & 0x8000) << 16
             exponent = (h >> 10) & 0x1F
             mantissa = h & 0x3FF
-            if exponent == 0:
-                v = mantissa * 5.960464477539063e-08  # 2^-24: subnormal
-            elif exponent == 31:
-                v = np.inf if mantissa == 0 else np.nan
-            else:
-                v = (1.0 + mantissa / 1024.0) * 2.0 ** (exponent - 15)
-            out[k, j] = sign * v
+            if exponent == 0:  # zero and subnormals: the value is mantissa * 2^-24
+                v = mantissa * 5.960464477539063e-08
+                out[k, j] = -v if sign else v
+            elif exponent == 31:  # infinities and NaNs
+                bits[k, j] = sign | np.uint32(0x7F800000) | (mantissa << 13)
+            else:  # rebias the exponent (15 -> 127), widen the mantissa (10 -> 23 bits)
+                bits[k, j] = sign | ((exponent + 112) << 23) | (mantissa << 13)
 
 
 @njit(cache=True)
@@ -849,14 +879,14 @@ def update_sparse(
     c = 0.0
     for i in range(g_count):
         if z[i] >= 0.0:
-            v = pred[i] * np.exp(-0.5 * (z[i] + 2.0 * log_det[row[i]] - emin))
+            v = pred[i] * exp_nonpositive(-0.5 * (z[i] + 2.0 * log_det[row[i]] - emin))
             alpha[i] = v
             c += v
         else:
             alpha[i] = 0.0
     for a in range(kept):
         i = active[a]
-        v = pred[i] * np.exp(-0.5 * (z[i] + 2.0 * log_det[row[i]] - emin))
+        v = pred[i] * exp_nonpositive(-0.5 * (z[i] + 2.0 * log_det[row[i]] - emin))
         alpha[i] = v
         c += v
     zmean = 0.0

@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from gaitcast.errors import DataError
 from gaitcast.models import quat
@@ -105,6 +106,36 @@ def imu_sample_channels(accel: np.ndarray, gyro: np.ndarray, orientation: np.nda
     if config.gravity_direction:
         parts.append(quat.rotate(quat.conjugate(orientation), UP))
     return np.concatenate(parts, axis=1)
+
+
+@njit(cache=True)
+def sample_rows(raw: np.ndarray, gravity_direction: bool, out: np.ndarray) -> None:
+    """:func:`imu_sample_channels` and :func:`sensor_forward` of a batch of raw
+    samples in one call (the daemon's path: numpy's cost is per call, and a
+    200 Hz stream would pay a dozen calls a read).
+
+    Parameters
+    ----------
+    raw : (n, 10) float64
+        Per sample: accel (3, m/s^2), gyro (3, rad/s), orientation (4, sensor ->
+        world, w-first, unit), sensor frame.
+    gravity_direction : bool
+        As :attr:`ImuFeatureConfig.gravity_direction`.
+    out : (n, C + 3) float64
+        Written: the C sample channels, then the sensor's forward axis in the world.
+    """
+    c = 9 if gravity_direction else 6
+    for i in range(raw.shape[0]):
+        for k in range(6):
+            out[i, k] = raw[i, k]
+        w, x, y, z = raw[i, 6], raw[i, 7], raw[i, 8], raw[i, 9]
+        if gravity_direction:  # the world's up in the sensor frame: the conjugate's rotation of +Y
+            out[i, 6] = 2.0 * (x * y + w * z)
+            out[i, 7] = 1.0 - 2.0 * (x * x + z * z)
+            out[i, 8] = 2.0 * (y * z - w * x)
+        out[i, c] = 2.0 * (x * z + w * y)  # the sensor's +Z in the world
+        out[i, c + 1] = 2.0 * (y * z - w * x)
+        out[i, c + 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
 def imu_frame_features(values: np.ndarray, config: ImuFeatureConfig) -> np.ndarray:

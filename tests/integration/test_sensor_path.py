@@ -56,7 +56,7 @@ def run_driver(url: str, seconds: float, connect_timeout: float = 15.0, backoff=
             for s in sensor.read(timeout=0.1):
                 times.append(s.sensor_time)
                 accel.append(s.accel)
-                frames += len(decimator.push(np.array([s.sensor_time]), s.accel[None]))
+                frames += len(decimator.push(np.array([s.sensor_time]), np.array([s.accel])))
         counters = sensor.counters.as_dict()
     finally:
         stopped = sensor.stop()
@@ -118,7 +118,7 @@ def test_a_reader_whose_consumer_waits_for_frames_sleeps_between_them(sensor_emu
             while time.monotonic() < end:
                 for s in sensor.read(timeout=0.1, wake_at=decimator.bin_end):
                     got.append(s.sensor_time)
-                    decimator.push(np.array([s.sensor_time]), s.accel[None])
+                    decimator.push(np.array([s.sensor_time]), np.array([s.accel]))
 
         consume(4.0)  # the clock map is known after 3 windows of 1 s
         before = sensor.counters

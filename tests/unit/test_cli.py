@@ -95,6 +95,24 @@ def test_every_listed_command_has_a_main():
         assert callable(getattr(importlib.import_module(module), "main", None)), name
 
 
+def test_exit_at_once_flushes_and_keeps_the_code_but_skips_the_teardown():
+    """The daemon's exit: what it printed and logged arrives, its exit code is
+    kept, a ZeroMQ socket left open with a message no peer takes does not hang it
+    (its linger, then closed), and the interpreter's teardown (here an atexit
+    hook) does not run."""
+    code = (
+        "import atexit, logging, sys, zmq\n"
+        "from gaitcast.cli import exit_at_once\n"
+        "atexit.register(print, 'teardown ran')\n"
+        "print('printed', end=''); logging.basicConfig(); logging.getLogger('x').warning('logged')\n"
+        "s = zmq.Context.instance().socket(zmq.PUSH); s.connect('tcp://127.0.0.1:9'); s.send(b'for nobody')\n"
+        "exit_at_once(3)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    assert run.returncode == 3, run.stderr
+    assert run.stdout == "printed" and "logged" in run.stderr and "teardown ran" not in run.stdout
+
+
 def test_info_names_the_body_licence_and_credits_of_a_bundled_model(capsys):
     from gaitcast.cli import main
 

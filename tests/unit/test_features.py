@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from gaitcast.models import quat
 from gaitcast.models.sensor.features import FRAME_RATE, ImuFeatureConfig, imu_features, pose_features
@@ -105,3 +106,20 @@ def test_gravity_direction_feature(rest_motion):
     _, y = imu_features(synthesize_imu(rest_motion), config)
     assert y.shape[1] == 9 and config.names[-3:] == ["up_x", "up_y", "up_z"]
     np.testing.assert_allclose(y[:, 6:], np.tile([0.0, 1.0, 0.0], (len(y), 1)), atol=1e-9)
+
+
+@pytest.mark.parametrize("gravity_direction", [True, False])
+def test_the_daemons_sample_rows_equal_the_numpy_channels_and_forward_axis(gravity_direction):
+    """``sample_rows`` (one numba call per read) against the numpy functions the
+    training path uses, on random orientations, rows past the batch untouched."""
+    from gaitcast.models.sensor.features import imu_sample_channels, sample_rows, sensor_forward
+
+    rng = np.random.default_rng(4)
+    n = 37
+    q, accel, gyro = quat.normalize(rng.normal(size=(n, 4))), rng.normal(0, 9.81, (n, 3)), rng.normal(0, 3, (n, 3))
+    config = ImuFeatureConfig(gravity_direction=gravity_direction)
+    want = np.concatenate([imu_sample_channels(accel, gyro, q, config), sensor_forward(q)], axis=1)
+    out = np.full((n + 5, want.shape[1]), 7.0)
+    sample_rows(np.concatenate([accel, gyro, q], axis=1), gravity_direction, out)
+    np.testing.assert_allclose(out[:n], want, rtol=0, atol=1e-12)
+    assert np.all(out[n:] == 7.0)

@@ -526,6 +526,22 @@ def test_the_likelihood_with_a_width_per_row_is_the_mixture_of_gaussians():
     assert log_c - 0.5 * emin - 0.5 * np.log(2 * np.pi) == pytest.approx(np.log(0.5 * normal(y, 0, 1) + 0.5 * normal(y, 2, 2)), abs=1e-12)
 
 
+def test_the_emissions_exp_equals_numpys_over_its_whole_range():
+    x = -np.concatenate([np.random.default_rng(0).uniform(0.0, 708.0, 20_000), np.geomspace(1e-300, 1.0, 200), [0.0, 1e-12, 707.99]])
+    got = np.array([kernels.exp_nonpositive(v) for v in x])
+    np.testing.assert_allclose(got, np.exp(x), rtol=1e-13, atol=0.0)
+    assert kernels.exp_nonpositive(-708.5) == 0.0 and kernels.exp_nonpositive(-1e6) == 0.0
+
+
+def test_gather_converts_every_float16_bit_pattern_as_numpy_does():
+    every = np.arange(65536, dtype=np.uint16).reshape(-1, 64)  # each half-precision pattern once
+    rows = np.arange(len(every))[::-1].copy()  # every row, in another order
+    out = np.empty((len(rows), 64), dtype=np.float32)
+    kernels.gather(rows, every, out)
+    expected = every.view(np.float16)[rows].astype(np.float32)
+    np.testing.assert_array_equal(out, expected)  # NaNs compare equal in place
+
+
 def test_push_shifts_the_history():
     h = np.zeros((3, 2))
     kernels.push(h, np.array([1.0, 2.0]))
