@@ -59,7 +59,6 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-
 from gaitcast.daemon.sensor import ImuSample, SensorInfo
 from gaitcast.errors import DataError, GaitcastError
 from gaitcast.files import fsync_directory

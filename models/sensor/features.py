@@ -121,8 +121,10 @@ def sample_rows(raw: np.ndarray, gravity_direction: bool, out: np.ndarray) -> No
         world, w-first, unit), sensor frame.
     gravity_direction : bool
         As :attr:`ImuFeatureConfig.gravity_direction`.
-    out : (n, C + 3) float64
-        Written: the C sample channels, then the sensor's forward axis in the world.
+    out : (m, C + 3) float64, m >= n
+        Its first n rows written: the C sample channels, then the sensor's
+        forward axis in the world (the rows of :func:`imu_sample_channels` and
+        :func:`sensor_forward`).
     """
     c = 9 if gravity_direction else 6
     for i in range(raw.shape[0]):
