@@ -25,6 +25,7 @@ from gaitcast.models.motion.samples import resolve_bvh, resolve_model
 from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig
 
 FRAME_S = 1.0 / 30.0
+WARM = 5
 
 
 def main() -> int:
@@ -51,11 +52,12 @@ def main() -> int:
     report = {"estimator": rec.estimator, "frames": args.frames}
     for name, pause in pauses.items():
         seconds = np.empty(args.frames)
-        for t in range(args.frames):
+        for t in range(-WARM, args.frames):  # the first steps after a change of pause are not timed
             pause()
             start = time.perf_counter()
             rec.step(y[t % len(y)])
-            seconds[t] = time.perf_counter() - start
+            if t >= 0:
+                seconds[t] = time.perf_counter() - start
         report[name] = {f"p{q}_us": round(float(np.percentile(seconds, q)) * 1e6, 1) for q in (50, 99)}
     if args.json:
         print(json.dumps(report))

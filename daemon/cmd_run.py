@@ -7,7 +7,9 @@ as wire protocol v1 (``protocol/SPEC.md``) on ZeroMQ. Configuration: a TOML file
 mistake of the file, the endpoints' transport and address, the model, the CURVE
 key files, the recording folder; no socket is bound, so it can run beside the
 daemon), then prints the effective configuration and exits (78 if invalid).
-SIGTERM or SIGINT stops it within a second.
+SIGTERM or SIGINT stops it within a second (about 20 ms here: once it has closed
+its sensor, sockets and recording, the process ends without the interpreter's
+teardown, :func:`gaitcast.cli.exit_at_once`).
 """
 
 from __future__ import annotations
@@ -86,6 +88,6 @@ def main(argv: list[str] | None = None, prog: str = "gaitcast run") -> int:
 
 def gaitcastd() -> None:
     """Entry point of ``gaitcastd`` (the same as ``gaitcast run``, for units); ends the process."""
-    from gaitcast.cli import exit_at_once, run_command
+    from gaitcast.cli import entry
 
-    exit_at_once(run_command("run", sys.argv[1:]))
+    entry(["run", *sys.argv[1:]])

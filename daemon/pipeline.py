@@ -152,8 +152,8 @@ class Pipeline:
         """Add samples in order; ``emit`` each frame their arrivals complete, with
         the receive time of the sample that completed it, as it is made: the same
         frames as pushing them one by one (the channels are computed for all at
-        once: numpy's cost is per call, not per sample, and a 200 Hz stream pays
-        it on every sample)."""
+        once, by one call of :func:`sample_rows`: a 200 Hz stream would pay a
+        call's cost on every sample)."""
         if not samples:
             return
         if len(samples) > len(self._rows):

@@ -95,10 +95,11 @@ def main(argv: list[str] | None = None) -> int:
 EXIT_AT_ONCE = frozenset({"run"})
 
 
-def entry() -> None:
-    """The console script's entry point (``gaitcast``, ``python -m gaitcast``):
-    :func:`main`, then the exit (at once for :data:`EXIT_AT_ONCE`)."""
-    argv = sys.argv[1:]
+def entry(argv: list[str] | None = None) -> None:
+    """The console scripts' entry point (``gaitcast``, ``gaitcastd``, ``python -m
+    gaitcast``): :func:`main` on ``argv`` (default ``sys.argv[1:]``), then the exit
+    (at once for :data:`EXIT_AT_ONCE`)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     code = main(argv)
     if argv and argv[0] in EXIT_AT_ONCE:
         exit_at_once(code)

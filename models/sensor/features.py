@@ -127,6 +127,8 @@ def sample_rows(raw: np.ndarray, gravity_direction: bool, out: np.ndarray) -> No
         :func:`sensor_forward`).
     """
     c = 9 if gravity_direction else 6
+    if raw.shape[1] != 10 or out.shape[0] < raw.shape[0] or out.shape[1] != c + 3:
+        raise ValueError("sample_rows: raw must be (n, 10) and out (>= n, C + 3)")
     for i in range(raw.shape[0]):
         for k in range(6):
             out[i, k] = raw[i, k]

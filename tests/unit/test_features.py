@@ -123,3 +123,5 @@ def test_the_daemons_sample_rows_equal_the_numpy_channels_and_forward_axis(gravi
     sample_rows(np.concatenate([accel, gyro, q], axis=1), gravity_direction, out)
     np.testing.assert_allclose(out[:n], want, rtol=0, atol=1e-12)
     assert np.all(out[n:] == 7.0)
+    with pytest.raises(ValueError, match="must be"):  # a sample of the wrong length: an error, never a read past it
+        sample_rows(np.zeros((2, 9)), gravity_direction, out)

@@ -530,7 +530,8 @@ def test_the_emissions_exp_equals_numpys_over_its_whole_range():
     x = -np.concatenate([np.random.default_rng(0).uniform(0.0, 708.0, 20_000), np.geomspace(1e-300, 1.0, 200), [0.0, 1e-12, 707.99]])
     got = np.array([kernels.exp_nonpositive(v) for v in x])
     np.testing.assert_allclose(got, np.exp(x), rtol=1e-13, atol=0.0)
-    assert kernels.exp_nonpositive(-708.5) == 0.0 and kernels.exp_nonpositive(-1e6) == 0.0
+    assert kernels.exp_nonpositive(-708.5) == 0.0 and kernels.exp_nonpositive(-1e6) == 0.0 and kernels.exp_nonpositive(np.nan) == 0.0
+    assert kernels.exp_nonpositive(1e-13) == 1.0 and kernels.exp_nonpositive(50.0) == 1.0  # outside the domain: clamped, never off the table
 
 
 def test_gather_converts_every_float16_bit_pattern_as_numpy_does():
