@@ -503,6 +503,8 @@ def interpolate(
     regress: np.ndarray,
     n_rot: int,
     out: np.ndarray,
+    residual: np.ndarray,
+    done: np.ndarray,
 ) -> None:
     """Reactive interpolation of K candidates with Gaussian regression.
 
@@ -530,21 +532,39 @@ def interpolate(
         Leading columns that are quaternions (4 per joint).
     out : (X,) float64
         Written.
+    residual : (D,) float64, done : (K,) bool
+        Scratch.
+
+    The regression terms are summed per Gaussian, ``sum_q gain[q] sum_{k: q_k = q}
+    w_k (y - y_k)``: one product with each Gaussian's gain, however many of the K
+    candidates share it (they come from few phases: 64 products a frame were most
+    of a small model's step).
     """
     kk, x_dim = cand_x.shape
     d = cand_y.shape[1]
     out[:] = 0.0
     for k in range(kk):
         w = weights[k]
-        if w == 0.0:
-            continue
+        if w != 0.0:
+            for j in range(x_dim):
+                out[j] += w * np.float64(cand_x[k, j])
+    done[:] = False
+    for k in range(kk):
         q = cand_q[k]
-        for j in range(x_dim):
-            v = np.float64(cand_x[k, j])
-            if q >= 0 and regress[j]:
+        if done[k] or q < 0 or weights[k] == 0.0:
+            continue
+        residual[:] = 0.0
+        for k2 in range(k, kk):
+            if not done[k2] and cand_q[k2] == q and weights[k2] != 0.0:
+                done[k2] = True
                 for m in range(d):
-                    v += gain[q, j, m] * (y[m] - cand_y[k, m])
-            out[j] += w * v
+                    residual[m] += weights[k2] * (y[m] - cand_y[k2, m])
+        for j in range(x_dim):
+            if regress[j]:
+                acc = 0.0
+                for m in range(d):
+                    acc += gain[q, j, m] * residual[m]
+                out[j] += acc
     for j in range(0, n_rot, 4):
         norm = np.sqrt(out[j] ** 2 + out[j + 1] ** 2 + out[j + 2] ** 2 + out[j + 3] ** 2)
         if norm > 1e-12:

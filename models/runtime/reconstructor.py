@@ -683,6 +683,8 @@ class Reconstructor:
         self._cand_q = np.empty(self.k, dtype=np.int64)
         self._cand_x = np.empty((self.k, x_dim), dtype=np.float32)
         self._cand_y = np.empty((self.k, d), dtype=np.float32)
+        self._regress_residual = np.empty(d)  # kernels.interpolate's scratch
+        self._regress_done = np.empty(self.k, dtype=np.bool_)
         # The reactive loop: the candidates' interpolated model one frame ahead
         # (the per-state arrays only when it is on: 0.8 MB a daemon on the default model).
         self._state_frame = _i64(a["state_frame"]) if config.reactive else np.zeros(0, dtype=np.int64)
@@ -909,7 +911,8 @@ class Reconstructor:
             np.take(self._state_q, self._cand_state, out=self._cand_q, mode="clip")  # "clip": no temporary
         else:
             self._cand_q[:] = -1  # a dropout says nothing to regress on
-        kernels.interpolate(self._weights, self._cand_x, self._cand_y, self._cand_q, self._gain, self._y, self._regress, self.n_rot, self._raw)
+        kernels.interpolate(self._weights, self._cand_x, self._cand_y, self._cand_q, self._gain, self._y, self._regress, self.n_rot, self._raw,
+                            self._regress_residual, self._regress_done)
 
     def _regressed_columns(self, model: HierarchicalModel, x_dim: int) -> np.ndarray:
         """(X,) bool: the pose columns the regression corrects (``regression_joints``)."""

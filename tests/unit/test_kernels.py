@@ -453,8 +453,10 @@ def test_the_sparse_summarise_equals_the_numpy_reference(seed, power, phase_only
 @pytest.mark.parametrize("seed", SEEDS)
 def test_interpolate_equals_the_numpy_reference(seed):
     rng = np.random.default_rng(400 + seed)
-    k, x_dim, d, q = 5, 3 * 4 + 3, 6, 7
+    k, x_dim, d, q = 12, 3 * 4 + 3, 6, 3  # more candidates than Gaussians: the per-Gaussian sums are exercised
     w = rng.dirichlet(np.ones(k))
+    w[3] = 0.0  # a candidate without weight contributes nothing, its Gaussian's sum included
+    w /= w.sum()
     cand_x = rng.normal(size=(k, x_dim)).astype(np.float32)
     cand_y = rng.normal(size=(k, d)).astype(np.float32)
     cand_q = rng.integers(-1, q, size=k)
@@ -462,7 +464,7 @@ def test_interpolate_equals_the_numpy_reference(seed):
     y = rng.normal(size=d)
     regress = rng.random(x_dim) < 0.5
     out = np.empty(x_dim)
-    kernels.interpolate(w, cand_x, cand_y, cand_q, gain, y, regress, 12, out)
+    kernels.interpolate(w, cand_x, cand_y, cand_q, gain, y, regress, 12, out, np.empty(d), np.empty(k, dtype=np.bool_))
     want = interpolate_reference(w, cand_x, cand_y, cand_q, gain, y, regress, 12)
     np.testing.assert_allclose(out, want, rtol=1e-5, atol=1e-5, err_msg=f"seed {seed}")
     assert np.linalg.norm(out[:12].reshape(-1, 4), axis=1) == pytest.approx(np.ones(3))
