@@ -309,29 +309,43 @@ def test_imu_command_json_summary(sensor_emulator, firmware):
     assert summary["sensor"]["generation"] == int(firmware)
 
 
+FAULTS = ("--rate", str(RATE), "--corrupt-rate", "0.005", "--drop-rate", "0.001", "--garbage-at-connect", "--already-streaming")
+
+
+def imu_summary(emulator, drift: float, seconds: float) -> dict:
+    """``gaitcast imu --json`` for ``seconds`` against an emulator with the fault
+    line whose clock runs ``drift`` ppm fast."""
+    emu = emulator(*FAULTS, "--drift-ppm", str(drift), "--seed", "5")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gaitcast", "imu", "--serial-url", emu.url, "--rate", str(RATE), "--duration", str(seconds), "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    out, err = proc.communicate(timeout=seconds + 65)
+    assert proc.returncode == 0, err[-2000:]
+    summary = json.loads(out)
+    assert summary["corrupt"] > 0 and summary["clock"]["windows"] >= 20, summary
+    return summary
+
+
 def test_the_clock_map_stays_true_under_the_fault_line(emulator):
     """``gaitcast imu --json`` for 25 s against emulators with the fault line (corrupt
     bytes, drops, garbage at connect, already streaming), one whose clock runs
     true and one 80 ppm fast: the drift within 20 ppm of the truth for both
-    (before the robust fit: 287 to 793 ppm off on the first). The issue asks 5 ppm
-    for the second: met on a quiet machine over 40 s (76.8), not under CI's load in
-    25 s (72.4), so that figure is not asserted here (the unit simulation asserts it
-    for light delays)."""
-    faults = ("--rate", str(RATE), "--corrupt-rate", "0.005", "--drop-rate", "0.001", "--garbage-at-connect", "--already-streaming")
+    (before the robust fit: 287 to 793 ppm off on the first). The issue's 5 ppm
+    for the second needs a longer run than CI gives it (25 s under CI's load read
+    72.4 on 2026-12-20): the next test, 60 s."""
     for drift in (0.0, 80.0):
         # One after the other: two emulators and two readers at once on a 2-core CI
         # machine delay the host's receive times by more than the clock map measures
         # (it once read -21 ppm for a true clock that way).
-        emu = emulator(*faults, "--drift-ppm", str(drift), "--seed", "5")
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "gaitcast", "imu", "--serial-url", emu.url, "--rate", str(RATE), "--duration", "25", "--json"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )
-        out, err = proc.communicate(timeout=90)
-        assert proc.returncode == 0, err[-2000:]
-        summary = json.loads(out)
-        assert summary["corrupt"] > 0 and summary["clock"]["windows"] >= 20, summary
-        assert abs(summary["drift_ppm"] - drift) <= 20.0, summary
+        assert abs(imu_summary(emulator, drift, 25.0)["drift_ppm"] - drift) <= 20.0
+
+
+@pytest.mark.skipif(os.environ.get("GAITCAST_LONG") != "1", reason="the 60 s acceptance run: set GAITCAST_LONG=1 (CI runs the 25 s one)")
+def test_an_80_ppm_clock_under_the_fault_line_reads_within_5_ppm_in_a_minute(emulator):
+    """The issue's +-5 ppm at 80 ppm under the fault line, through the real pty and
+    driver (2026-12-24, idle: 81.18 over 60 s; without faults 79.09)."""
+    assert abs(imu_summary(emulator, 80.0, 60.0)["drift_ppm"] - 80.0) <= 5.0
 
 
 def test_a_packet_split_across_reads_is_handed_over_when_its_last_byte_arrives():
