@@ -175,7 +175,7 @@ _POW2 = np.array([2.0 ** k for k in range(-1022, 2)])  # 2^k at index k + 1022
 _EXP_TAYLOR = np.array([1.0 / math.factorial(n) for n in range(12, -1, -1)])  # highest power first
 
 
-@njit(cache=True)  # no fastmath: it would fold the reduction's two steps and drop the NaN test
+@njit(cache=True)  # no fastmath: it may assume no NaN and drop the test, or fold the reduction's two steps
 def exp_nonpositive(x: float) -> float:
     """``exp(x)`` for ``x <= 0``, within 1e-13 of it (0 below -708, where ``exp``
     leaves the normal range, and for NaN; 1 above 0, which only rounding gives
