@@ -193,10 +193,10 @@ def exp_nonpositive(x: float) -> float:
 
 
 @njit(cache=True)
-def emission_weight(pred: float, z: float, log_det: float, emin: float) -> float:
+def emission_weight(pred: float, e: float, emin: float) -> float:
     """A state's predicted mass times its emission, relative to the best's:
-    ``pred exp(-(z + 2 log_det - emin) / 2)`` (see :func:`update`)."""
-    return pred * exp_nonpositive(-0.5 * (z + 2.0 * log_det - emin))
+    ``pred exp(-(e - emin) / 2)`` with ``e = z + 2 log_det`` (see :func:`update`)."""
+    return pred * exp_nonpositive(-0.5 * (e - emin))
 
 
 @njit(cache=True, fastmath=True)
@@ -257,6 +257,7 @@ def update(
                 acc += r * r
             z[i] = acc
             e = acc + 2.0 * log_det[r0]
+            alpha[i] = e  # held here until emin is known: reading log_det[row[i]] again made the weights' pass 4x slower
             if e < emin:
                 emin = e
         else:
@@ -264,7 +265,7 @@ def update(
     c = 0.0
     for i in range(s):
         if z[i] >= 0.0:
-            v = emission_weight(pred[i], z[i], log_det[row[i]], emin)
+            v = emission_weight(pred[i], alpha[i], emin)
             alpha[i] = v
             c += v
         else:
@@ -338,7 +339,6 @@ def _rank_segments(
 ) -> None:
     """:func:`summarise`'s choice of the heaviest segments, their weights and
     candidates, from the segments' mass and best states (arguments as there)."""
-    g_count = segment_mass.shape[0]
     k = top.shape[0]
     best_phase = 0
     for p in range(phase_posterior.shape[0]):
@@ -346,19 +346,35 @@ def _rank_segments(
             best_phase = p
     filled = 0
     lightest = -1.0  # the mass of top[k - 1] once the K are filled (kept here: one compare per segment)
-    for g in range(g_count):
+    for g in range(segment_mass.shape[0]):
         m = segment_mass[g]
         if m <= lightest or (phase_only and segment_phase[g] != best_phase):
             continue
-        pos = filled if filled < k else k - 1
-        while pos > 0 and segment_mass[top[pos - 1]] < m:
-            top[pos] = top[pos - 1]
-            pos -= 1
-        top[pos] = g
-        if filled < k:
-            filled += 1
+        filled = _insert_top(segment_mass, top, filled, g, m)
         if filled == k:
             lightest = segment_mass[top[k - 1]]
+    _weigh_top(segment_mass, segment_best, filled, power, top, weights, candidates)
+
+
+@njit(cache=True)
+def _insert_top(segment_mass: np.ndarray, top: np.ndarray, filled: int, g: int, m: float) -> int:
+    """Put segment ``g`` (mass ``m``, heavier than ``top[K - 1]`` once the K are
+    filled) in its place in ``top`` (heaviest first; ties: the lower index, seen
+    first, first). Returns how many of ``top`` are filled."""
+    k = top.shape[0]
+    pos = filled if filled < k else k - 1
+    while pos > 0 and segment_mass[top[pos - 1]] < m:
+        top[pos] = top[pos - 1]
+        pos -= 1
+    top[pos] = g
+    return filled + 1 if filled < k else k
+
+
+@njit(cache=True)
+def _weigh_top(segment_mass: np.ndarray, segment_best: np.ndarray, filled: int, power: float, top: np.ndarray, weights: np.ndarray, candidates: np.ndarray) -> None:
+    """The weights (``mass ** power``, summing to one) and candidates of the
+    ``filled`` heaviest segments in ``top``; the unfilled slots repeat the first with weight 0."""
+    k = top.shape[0]
     for j in range(filled, k):
         top[j] = top[0]
     total = 0.0
@@ -886,6 +902,7 @@ def update_sparse(
                 acc += r * r
             z[i] = acc
             e = acc + 2.0 * log_det[r0]
+            alpha[i] = e  # held here until emin is known, as in update
             if e < emin:
                 emin = e
         else:
@@ -901,6 +918,7 @@ def update_sparse(
                 acc += r * r
             z[i] = acc
             e = acc + 2.0 * log_det[r0]
+            alpha[i] = e
             if e < emin:
                 emin = e
             active[kept] = i
@@ -909,14 +927,14 @@ def update_sparse(
     c = 0.0
     for i in range(g_count):
         if z[i] >= 0.0:
-            v = emission_weight(pred[i], z[i], log_det[row[i]], emin)
+            v = emission_weight(pred[i], alpha[i], emin)
             alpha[i] = v
             c += v
         else:
             alpha[i] = 0.0
     for a in range(kept):
         i = active[a]
-        v = emission_weight(pred[i], z[i], log_det[row[i]], emin)
+        v = emission_weight(pred[i], alpha[i], emin)
         alpha[i] = v
         c += v
     zmean = 0.0
@@ -991,6 +1009,15 @@ def summarise_sparse(
     phase_posterior[:] = 0.0
     n = counts[N_ACTIVE]
     p = 0
+    # A phase's mass summed in a register while its segments run on (a model keeps
+    # them together): adding into phase_posterior[...] each time waits for the
+    # last store. The same sums, in the same order, where a phase's segments are contiguous.
+    phase = segment_phase[0] if segments.shape[0] else 0
+    mass = 0.0
+    # Without phase_only the heaviest are ranked in this pass (_rank_segments' rule, the same result).
+    k = top.shape[0]
+    filled = 0
+    lightest = np.inf if phase_only else -1.0
     for g in range(segments.shape[0]):
         end = segments[g, SEG_INTERIOR] + segments[g, SEG_LENGTH] - 1
         best = g
@@ -1003,8 +1030,21 @@ def summarise_sparse(
                 best = i
         segment_mass[g] = m
         segment_best[g] = best
-        phase_posterior[segment_phase[g]] += m
-    _rank_segments(segment_mass, segment_best, segment_phase, phase_posterior, power, top, weights, candidates, phase_only)
+        if segment_phase[g] != phase:
+            phase_posterior[phase] += mass
+            phase = segment_phase[g]
+            mass = 0.0
+        mass += m
+        if m > lightest:
+            filled = _insert_top(segment_mass, top, filled, g, m)
+            if filled == k:
+                lightest = segment_mass[top[k - 1]]
+    if segments.shape[0]:
+        phase_posterior[phase] += mass
+    if phase_only:  # the most probable phase is known only now
+        _rank_segments(segment_mass, segment_best, segment_phase, phase_posterior, power, top, weights, candidates, phase_only)
+    else:
+        _weigh_top(segment_mass, segment_best, filled, power, top, weights, candidates)
     for j in range(candidates.shape[0]):
         candidates[j] = order[candidates[j]]
 
