@@ -14,7 +14,9 @@ the others in ``tests/unit/test_kernels.py``) that the tests compare it with on 
   re-enter.
 - :func:`update`: template emissions (Eq. 8-9; widths per aligned frame), multiplication and scaling (Eq. 14);
   states whose predicted mass is below ``beam`` times the largest are pruned
-  (their emission is not computed and their mass is zero).
+  (their emission is not computed and their mass is zero), and the states other
+  than segment starts below ``interior_beam`` times it too (the starts carry the
+  recovery floor, which a cut above its share would remove).
 - :func:`summarise`: per segment its mass and most probable state, the K
   segments with most mass, the phase posterior.
 - :func:`interpolate`: the reactive interpolation of the K segments (Eq. 10-11)
@@ -201,7 +203,8 @@ def emission_weight(pred: float, e: float, emin: float) -> float:
 
 @njit(cache=True, fastmath=True)
 def update(
-    pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, row: np.ndarray, log_det: np.ndarray, beam: float, z: np.ndarray, alpha: np.ndarray,
+    pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, row: np.ndarray, log_det: np.ndarray, beam: float,
+    interior_beam: float, is_start: np.ndarray, z: np.ndarray, alpha: np.ndarray,
 ) -> tuple[float, float, float]:
     """Template emissions (Eq. 8-9), product with the prediction and scaling (Eq. 14).
 
@@ -225,7 +228,11 @@ def update(
         ``sum(log sigma_r)`` per row (minus the log of the Gaussians' normaliser,
         less ``D/2 log 2 pi``).
     beam : float
-        States with ``pred < beam * max(pred)`` are pruned (0: none).
+        States with ``pred <= beam * max(pred)`` are pruned (0: none).
+    interior_beam : float
+        States that are not segment starts are pruned below ``max(beam, interior_beam) * max(pred)``.
+    is_start : (S,) bool
+        Whether each state is a segment's first.
     z : (S,) float64
         Written: squared Mahalanobis distance of ``y`` to each kept state (-1 if pruned).
     alpha : (S,) float64
@@ -247,9 +254,10 @@ def update(
         if pred[i] > top:
             top = pred[i]
     cut = beam * top
+    cut_interior = max(beam, interior_beam) * top
     emin = 1e300  # finite sentinels: fastmath assumes no infinities
     for i in range(s):
-        if pred[i] > cut and pred[i] > 0.0:
+        if pred[i] > (cut if is_start[i] else cut_interior) and pred[i] > 0.0:
             r0 = row[i]
             acc = 0.0
             for k in range(d):
@@ -727,7 +735,8 @@ def predict_sparse(
     frame_self, frame_next, frame_skip, floor : float
         As in :func:`predict`.
     beam : float
-        :func:`update_sparse`'s beam (0 for a frame with no data: it is not
+        :func:`update_sparse`'s cut of the interior states, ``max(beam,
+        interior_beam)`` (0 for a frame with no data: it is not
         pruned, so no state may be skipped).
     pred : (S,) float64
         Zero at the interior states off the last touched list; written (sparse order).
@@ -855,6 +864,7 @@ def update_sparse(
     row: np.ndarray,
     log_det: np.ndarray,
     beam: float,
+    interior_beam: float,
     z: np.ndarray,
     alpha: np.ndarray,
     active: np.ndarray,
@@ -871,7 +881,7 @@ def update_sparse(
     g_count : int
         Segments (the starts are the first ``g_count`` states).
     templates : (S, D) float32, row : (S,) int64
-        In the sparse order; ``y``, ``inv_sigma``, ``log_det``, ``beam`` as in :func:`update`.
+        In the sparse order; ``y``, ``inv_sigma``, ``log_det``, ``beam``, ``interior_beam`` as in :func:`update`.
     z : (S,) float64
         -1 at the interior states off the active list on entry; written as
         :func:`update` writes it (sparse order).
@@ -908,9 +918,10 @@ def update_sparse(
         else:
             z[i] = -1.0
     kept = 0
+    cut_interior = max(beam, interior_beam) * top
     for q in range(counts[N_TOUCHED]):
         i = touched[q]
-        if pred[i] > cut:
+        if pred[i] > cut_interior:
             r0 = row[i]
             acc = 0.0
             for k in range(d):

@@ -14,7 +14,8 @@ One :class:`Reconstructor` per sensor. Every :meth:`Reconstructor.step`:
 
    The emissions are the template Gaussians (Eq. 8-9) with widths per phase
    (``phase_widths``). States whose predicted mass falls below ``beam`` times the
-   largest are pruned. By default the step visits the segment starts and the few
+   largest are pruned, and those other than segment starts below ``interior_beam``
+   times it. By default the step visits the segment starts and the few
    other states holding mass only (``forward="sparse"``; ``"dense"``, every state,
    is the reference it equals).
 2. **Phase posterior** (sum of mass per phase) and the **K segments** with the most
@@ -362,6 +363,13 @@ class RuntimeConfig:
         Share of the mass spread over segment starts per frame (``"online"``).
     beam : float
         Relative mass below which states are pruned (0: keep all).
+    interior_beam : float
+        Relative mass below which states other than segment starts are pruned
+        (0: ``beam``'s). The starts keep the recovery floor's share (1e-3 over
+        12,096 starts on the default: 8e-8 each), which a ``beam`` above it
+        would cut (on the default's 72 validation takes, HMM: 7.46 cm at 1e-7,
+        8.98 at 1e-6); inside the segments a cut of 1e-5 costs 7.46 -> 7.48 cm
+        there and halves the step's p99 (``gaitcast bench``).
     k : int
         Segments interpolated; 0: the model's own choice (made in training on
         held-out takes of its own styles: 8 for the bundled model). 64 was chosen
@@ -444,6 +452,7 @@ class RuntimeConfig:
     window: int = 15
     floor: float = 1e-3
     beam: float = 1e-7
+    interior_beam: float = 1e-5
     k: int = 64
     regression: bool = True
     regression_joints: str = "legs"
@@ -475,8 +484,8 @@ class RuntimeConfig:
             raise ValueError(f"estimator {self.estimator!r}: one of {', '.join(ESTIMATORS)}")
         if self.variant not in VARIANTS:
             raise ValueError(f"variant {self.variant!r}: one of {', '.join(VARIANTS)}")
-        if self.window < 1 or not 0.0 <= self.floor < 1.0 or not 0.0 <= self.beam < 1.0:
-            raise ValueError("window must be >= 1, floor and beam in [0, 1)")
+        if self.window < 1 or not 0.0 <= self.floor < 1.0 or not 0.0 <= self.beam < 1.0 or not 0.0 <= self.interior_beam < 1.0:
+            raise ValueError("window must be >= 1, floor, beam and interior_beam in [0, 1)")
         if self.k < 0:
             raise ValueError("k must be >= 0 (0: the model's own choice)")
         if self.regression_joints not in REGRESSION_JOINTS:
@@ -678,6 +687,9 @@ class Reconstructor:
             self._active = np.zeros(s, dtype=np.int64)
             self._touched = np.zeros(s, dtype=np.int64)
             self._counts = np.zeros(2, dtype=np.int64)
+        else:
+            self._is_start = np.zeros(s, dtype=np.bool_)
+            self._is_start[self._segment_start] = True
         self._weights = np.empty(self.k)
         self._cand_state = np.empty(self.k, dtype=np.int64)
         self._cand_q = np.empty(self.k, dtype=np.int64)
@@ -875,7 +887,8 @@ class Reconstructor:
         if not informative:
             alpha[:] = self._pred
             return 0.0, 0.0, 0.0
-        log_c, emin, zmean = kernels.update(self._pred, self._templates, y, self._inv_sigma, self._state_q, self._log_det, cfg.beam, self._z, alpha)
+        log_c, emin, zmean = kernels.update(self._pred, self._templates, y, self._inv_sigma, self._state_q, self._log_det, cfg.beam, cfg.interior_beam,
+                                            self._is_start, self._z, alpha)
         if cfg.reactive and not first:
             log_f, zmean = kernels.reinterpolate(alpha, self._pred, self._z, y, self._next_state, self._react_mu, self._react_inv_sigma,
                                                  self._react_log_det, log_c, emin, self._react_log_v)
@@ -890,14 +903,14 @@ class Reconstructor:
             top = kernels.uniform_prediction(pred, self._touched, counts, g)
         else:
             floor = cfg.floor if cfg.variant == "online" else 0.0
-            beam = cfg.beam if informative else 0.0  # a frame with no data is not pruned: all of its prediction is kept
+            beam = max(cfg.beam, cfg.interior_beam) if informative else 0.0  # a frame with no data is not pruned: all of its prediction is kept
             top = kernels.predict_sparse(alpha, self._active, counts, *self._sparse_plan, *self._frame_moves, floor, beam,
                                          pred, self._touched, self._phase_flow, self._behaviour_flow, self._group_flow)
         if not informative:
             kernels.carry_prediction(pred, self._touched, counts, g, alpha, self._z, self._active)
             return 0.0, 0.0, 0.0
         log_c, emin, zmean = kernels.update_sparse(top, pred, self._touched, counts, g, self._sparse_templates, y, self._inv_sigma,
-                                                   self._sparse_row, self._log_det, cfg.beam, self._z, alpha, self._active)
+                                                   self._sparse_row, self._log_det, cfg.beam, cfg.interior_beam, self._z, alpha, self._active)
         if cfg.reactive and not first:
             log_f, zmean = kernels.reinterpolate_sparse(alpha, self._active, counts, g, self._rank, pred, self._z, y, self._next_state, self._react_mu,
                                                         self._react_inv_sigma, self._react_log_det, log_c, emin, self._react_log_v)

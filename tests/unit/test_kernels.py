@@ -17,10 +17,12 @@ SEEDS = [0, 1, 2, 3, 4]
 
 
 def update_reference(
-    pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, row: np.ndarray, log_det: np.ndarray, beam: float
+    pred: np.ndarray, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, row: np.ndarray, log_det: np.ndarray, beam: float,
+    interior_beam: float = 0.0, is_start: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, float, float]:
     """:func:`kernels.update` in numpy: returns (alpha, log_scale, emin, zmean)."""
-    keep = (pred > beam * pred.max()) & (pred > 0)
+    cut = np.where(is_start if is_start is not None else True, beam, max(beam, interior_beam)) * pred.max()
+    keep = (pred > cut) & (pred > 0)
     z = (((y - templates.astype(np.float64)) * inv_sigma[row]) ** 2).sum(axis=1)
     e = z + 2.0 * log_det[row]
     emin = e[keep].min()
@@ -141,7 +143,8 @@ def test_predict_equals_the_numpy_step(seed, floor, continuity):
 
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("beam", [0.0, 0.2])
-def test_update_equals_the_numpy_reference(seed, beam):
+@pytest.mark.parametrize("interior_beam", [0.0, 0.4])
+def test_update_equals_the_numpy_reference(seed, beam, interior_beam):
     model = random_model(seed)
     rng = np.random.default_rng(200 + seed)
     pred = rng.dirichlet(np.ones(model.num_states))
@@ -151,14 +154,20 @@ def test_update_equals_the_numpy_reference(seed, beam):
     sigma = model.arrays["emission_sigma"].astype(np.float64) * rng.uniform(0.5, 2.0, size=(rows, templates.shape[1]))
     row = rng.integers(0, rows, size=model.num_states)
     log_det = np.log(sigma).sum(axis=1)
+    is_start = np.zeros(model.num_states, dtype=bool)
+    is_start[model.arrays["segment_start"]] = True
     alpha = np.empty(model.num_states)
-    log_c, emin, zmean = kernels.update(pred, templates, y, 1.0 / sigma, row, log_det, beam, np.empty(model.num_states), alpha)
-    ref_alpha, ref_c, ref_emin, ref_zmean = update_reference(pred, templates, y, 1.0 / sigma, row, log_det, beam)
+    log_c, emin, zmean = kernels.update(pred, templates, y, 1.0 / sigma, row, log_det, beam, interior_beam, is_start, np.empty(model.num_states), alpha)
+    ref_alpha, ref_c, ref_emin, ref_zmean = update_reference(pred, templates, y, 1.0 / sigma, row, log_det, beam, interior_beam, is_start)
     np.testing.assert_allclose(alpha, ref_alpha, rtol=1e-9, atol=1e-15, err_msg=f"seed {seed}")
     assert (log_c, emin, zmean) == pytest.approx((ref_c, ref_emin, ref_zmean), rel=1e-9)
     assert alpha.sum() == pytest.approx(1.0)
     if beam:
         assert np.all(alpha[pred <= beam * pred.max()] == 0.0)
+    if interior_beam > beam:  # the interior's own cut prunes interior states the beam keeps, never a start
+        between = (pred > beam * pred.max()) & (pred <= interior_beam * pred.max())
+        assert np.any(between & ~is_start) and np.all(alpha[between & ~is_start] == 0.0)
+        assert np.all(alpha[between & is_start] > 0.0)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -226,7 +235,7 @@ def test_the_reactive_loop_equals_emissions_replaced_from_scratch(seed, beam, fo
         pred /= pred.sum()
         if forward == "dense":
             alpha, z = np.empty(s), np.empty(s)
-            log_c, emin, _ = kernels.update(pred, templates, y, 1.0 / sigma, row, log_det, beam, z, alpha)
+            log_c, emin, _ = kernels.update(pred, templates, y, 1.0 / sigma, row, log_det, beam, 0.0, np.zeros(s, dtype=bool), z, alpha)
             log_f, zmean = kernels.reinterpolate(alpha, pred, z, y, nxt, mu, inv, mu_log_det, log_c, emin, np.empty(k))
         else:
             sp = SparseState(sparse_layout(forward_plan(model)))
@@ -287,11 +296,11 @@ class SparseState:
                                           floor, beam, self.pred, self.touched, *self.flows)
         return self.top
 
-    def update(self, templates, y, inv_sigma, row, log_det, beam) -> tuple[float, float, float]:
+    def update(self, templates, y, inv_sigma, row, log_det, beam, interior_beam=0.0) -> tuple[float, float, float]:
         """:func:`kernels.update_sparse` with model-order ``templates`` (S, D) and ``row`` (S,)."""
         order = self.layout.order
         return kernels.update_sparse(self.top, self.pred, self.touched, self.counts, self.g, np.ascontiguousarray(templates[order]), y, inv_sigma,
-                                     np.ascontiguousarray(row[order]), log_det, beam, self.z, self.alpha, self.active)
+                                     np.ascontiguousarray(row[order]), log_det, beam, interior_beam, self.z, self.alpha, self.active)
 
     def listed(self, which: str) -> np.ndarray:
         return (self.active if which == "active" else self.touched)[: self.counts[kernels.N_ACTIVE if which == "active" else kernels.N_TOUCHED]]
@@ -370,9 +379,11 @@ def test_the_sparse_predict_equals_the_dense_kernel_and_the_numpy_step(seed, flo
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("beam", [0.0, 0.2, 0.6])
 @pytest.mark.parametrize("where", ["everywhere", "some", "peaked"])
-def test_the_sparse_update_equals_the_numpy_reference(seed, beam, where):
-    """After the sparse prediction (which leaves some states out), the emissions,
-    the scaling and the kept states are the numpy reference's on the full prediction."""
+@pytest.mark.parametrize("interior_beam", [0.0, 0.4])
+def test_the_sparse_update_equals_the_numpy_reference(seed, beam, where, interior_beam):
+    """After the sparse prediction (which leaves some states out, by the interior
+    states' cut, as the Reconstructor calls it), the emissions, the scaling and
+    the kept states are the numpy reference's on the full prediction."""
     model = random_model(seed)
     plan = forward_plan(model, 0.7)
     rng = np.random.default_rng(700 + seed)
@@ -390,13 +401,15 @@ def test_the_sparse_update_equals_the_numpy_reference(seed, beam, where):
     sp = SparseState(sparse_layout(plan))
     sp.filtered(alpha)
     sp.z[sp.listed("active")] = 1.0  # as an update leaves its kept states
-    sp.predict(model, floor, beam)
-    log_c, emin, zmean = sp.update(templates, y, 1.0 / sigma, row, log_det, beam)
-    ref_alpha, ref_c, ref_emin, ref_zmean = update_reference(expected, templates, y, 1.0 / sigma, row, log_det, beam)
+    sp.predict(model, floor, max(beam, interior_beam))
+    log_c, emin, zmean = sp.update(templates, y, 1.0 / sigma, row, log_det, beam, interior_beam)
+    is_start = np.zeros(s, dtype=bool)
+    is_start[plan.segment_start] = True
+    ref_alpha, ref_c, ref_emin, ref_zmean = update_reference(expected, templates, y, 1.0 / sigma, row, log_det, beam, interior_beam, is_start)
     rank = sp.layout.rank
     np.testing.assert_allclose(sp.alpha[rank], ref_alpha, rtol=1e-9, atol=1e-15, err_msg=f"seed {seed}")
     assert (log_c, emin, zmean) == pytest.approx((ref_c, ref_emin, ref_zmean), rel=1e-9)
-    keep = (expected > beam * expected.max()) & (expected > 0)
+    keep = (expected > np.where(is_start, beam, max(beam, interior_beam)) * expected.max()) & (expected > 0)
     np.testing.assert_array_equal(sp.z[rank] >= 0, keep)
     kept = rank[keep]
     np.testing.assert_array_equal(sp.listed("active"), np.sort(kept[kept >= sp.g]))
@@ -510,7 +523,7 @@ def test_known_answer_two_state_forward():
             kernels.predict(al, *arrs, t.frame_self, t.frame_next, t.frame_skip, 0.0, pred, *scratch(plan))
         else:
             pred[:] = 0.5
-        log_c, emin, _ = kernels.update(pred, model.arrays["state_y"].astype(np.float32), np.array([y]), inv, row, log_det, 0.0, np.empty(2), al)
+        log_c, emin, _ = kernels.update(pred, model.arrays["state_y"].astype(np.float32), np.array([y]), inv, row, log_det, 0.0, 0.0, np.ones(2, dtype=bool), np.empty(2), al)
         total += log_c - 0.5 * emin - 0.5 * np.log(2 * np.pi)
     assert total == pytest.approx(expected, abs=1e-10)
     assert expected == pytest.approx(-4.79443, abs=1e-5)  # pinned: the hand recursion above
@@ -522,7 +535,7 @@ def test_the_likelihood_with_a_width_per_row_is_the_mixture_of_gaussians():
     y = 1.5
     log_c, emin, _ = kernels.update(
         np.array([0.5, 0.5]), np.array([[0.0], [2.0]], dtype=np.float32), np.array([y]), 1.0 / sigma,
-        np.array([0, 1]), np.log(sigma).sum(axis=1), 0.0, np.empty(2), np.empty(2),
+        np.array([0, 1]), np.log(sigma).sum(axis=1), 0.0, 0.0, np.ones(2, dtype=bool), np.empty(2), np.empty(2),
     )
     normal = lambda x, m, s: np.exp(-0.5 * ((x - m) / s) ** 2) / (s * np.sqrt(2 * np.pi))  # noqa: E731
     assert log_c - 0.5 * emin - 0.5 * np.log(2 * np.pi) == pytest.approx(np.log(0.5 * normal(y, 0, 1) + 0.5 * normal(y, 2, 2)), abs=1e-12)

@@ -63,14 +63,15 @@ def test_the_sparse_step_equals_the_dense_one_on_the_default_model(default_model
         assert_same_step(sparse, dense, sparse.step(y), dense.step(y), f"frame {t}")
         active.append(sparse.active_states)
     # On this model the floor keeps every segment start (12,096) above the beam
-    # cut; the rest of the mass sits on a thousand or so other states.
+    # cut; the rest of the mass sits on a few hundred other states.
     assert np.median(active) < 0.3 * default_model.num_states
 
 
 SMALL_CONFIGS = {
     "online": {},
-    "no-beam": {"beam": 0.0},
+    "no-beam": {"beam": 0.0, "interior_beam": 0.0},
     "no-floor-wide-beam": {"floor": 0.0, "beam": 1e-3},
+    "interior-beam-only": {"beam": 0.0, "interior_beam": 1e-3},
     "window": {"variant": "window", "window": 3},
     "reactive": {"reactive": True, "take_continuity": 0.0},
 }
