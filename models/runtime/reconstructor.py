@@ -369,7 +369,7 @@ class RuntimeConfig:
         12,096 starts on the default: 8e-8 each), which a ``beam`` above it
         would cut (on the default's 72 validation takes, HMM: 7.46 cm at 1e-7,
         8.98 at 1e-6); inside the segments a cut of 1e-5 costs 7.46 -> 7.48 cm
-        there and halves the step's p99 (``gaitcast bench``).
+        there and cuts the step's p99 by a third (side by side).
     k : int
         Segments interpolated; 0: the model's own choice (made in training on
         held-out takes of its own styles: 8 for the bundled model). 64 was chosen
