@@ -274,17 +274,18 @@ class HeadingFilter:
         if self._frames:
             self.heading += yaw_delta
         self._frames += 1
-        if self.gain <= 0 or not np.isfinite(sensor_yaw) or rel_cos * rel_cos + rel_sin * rel_sin < 0.01:
+        # math, not numpy: these are scalars, and numpy's call costs 20 times more on one.
+        if self.gain <= 0 or not math.isfinite(sensor_yaw) or rel_cos * rel_cos + rel_sin * rel_sin < 0.01:
             return self.heading
-        estimate = sensor_yaw - np.arctan2(rel_sin, rel_cos)
+        estimate = sensor_yaw - math.atan2(rel_sin, rel_cos)
         if self._seen < self.settle:
             d = self.heading - estimate
-            self._c += np.cos(d)
-            self._s += np.sin(d)
-            self._offset = float(np.arctan2(self._s, self._c))
+            self._c += math.cos(d)
+            self._s += math.sin(d)
+            self._offset = math.atan2(self._s, self._c)
         else:
             error = estimate + self._offset - self.heading
-            self.innovation = float(np.arctan2(np.sin(error), np.cos(error)))
+            self.innovation = math.atan2(math.sin(error), math.cos(error))
             self.heading += self.gain * self.innovation
         self._seen += 1
         return self.heading
@@ -322,8 +323,8 @@ class RootMotion:
     def step(self, x: np.ndarray, sensor_yaw: float) -> None:
         """Advance by one frame's pose features ``x`` (X,) and the sensor's yaw (NaN: none)."""
         col = self.columns
-        s, c = np.sin(self.heading), np.cos(self.heading)
-        x0, y0, z0 = self.position
+        s, c = math.sin(self.heading), math.cos(self.heading)
+        x0, y0, z0 = self.position.tolist()
         if not self._first:
             forward, left = float(x[col.root_delta]), float(x[col.root_delta + 1])
             self.position[0] += s * forward + c * left
@@ -776,7 +777,7 @@ class Reconstructor:
         """
         cfg = self.config
         self._y[:] = y
-        informative = bool(np.isfinite(self._y.sum()))
+        informative = math.isfinite(self._y.sum())
         if informative:
             self._informative += 1
         else:
@@ -826,7 +827,7 @@ class Reconstructor:
             # How well the frame fits the model, times how well the model's
             # turning agrees with the sensor's.
             agree = self._root.heading_filter.innovation / self._heading_tolerance
-            fit *= float(np.exp(-0.5 * agree * agree))
+            fit *= math.exp(-0.5 * agree * agree)
             self._confidence += self._conf_alpha * (fit - self._confidence)
         else:
             self._confidence *= 1.0 - self._conf_alpha
@@ -838,7 +839,7 @@ class Reconstructor:
             root_height=float(self._out[self.columns.root_height]),
             root_position=self._root.position,
             heading=self._root.heading,
-            phase=int(np.argmax(self._phase_posterior)),
+            phase=int(self._phase_posterior.argmax()),
             phase_posterior=self._phase_posterior,
             confidence=self._confidence,
             contacts=self._contacts,
@@ -965,7 +966,7 @@ class Reconstructor:
         self._root.step(self._out, sensor_yaw)
         self._root_delta[:] = self._root.delta
         half = 0.5 * self._root.heading
-        self._root_rot[0], self._root_rot[2] = np.cos(half), np.sin(half)  # about +Y
+        self._root_rot[0], self._root_rot[2] = math.cos(half), math.sin(half)  # about +Y
 
     def _forward_kinematics(self) -> None:
         postprocess.forward_kinematics(self._local, self._offsets, self._parents, self.hips, self._root_rot, self._root.position, self._folded, self._rot_g, self._pos_g)
