@@ -56,7 +56,7 @@ import numpy as np
 from gaitcast.errors import DataError, ModelError
 from gaitcast.models import quat
 from gaitcast.models.learning.hmm import HierarchicalModel
-from gaitcast.models.learning.segmentation import PHASES
+from gaitcast.models.learning.segmentation import PHASES, Segmentation
 from gaitcast.models.learning.training import TrainConfig, file_sha256, take_signals
 from gaitcast.models.motion import canonical
 from gaitcast.models.motion.retarget import load_take
@@ -149,6 +149,13 @@ def _model_layout(model: HierarchicalModel, x: np.ndarray) -> np.ndarray:
     return x
 
 
+def phase_labels(segmentation: Segmentation) -> list[str | None]:
+    """Per 30 Hz frame of a take's segmentation its ``behaviour/phase``, or None
+    outside a gait phase (standing included): what ``phase_agreement`` scores against."""
+    behaviours, phase_idx = segmentation.phase_per_frame()
+    return [f"{b}/{PHASES[b][p]}" if b not in (None, "stand") else None for b, p in zip(behaviours, phase_idx)]
+
+
 def prepare(model: HierarchicalModel, path: str, *, label: str, frame_time: float | None, noise: str, misalign: float, seed: int, sensor: str = "realistic") -> TakeData:
     """Synthesise the IMU of one take as the emulator would and keep its truth
     (the take retargeted onto the canonical body, in its own proportions)."""
@@ -156,9 +163,7 @@ def prepare(model: HierarchicalModel, path: str, *, label: str, frame_time: floa
     jm = canonical.joint_map(motion.skeleton)
     sig = take_signals(motion, jm, TrainConfig.of_model(model), NoiseModel.level(noise, misalign_deg=misalign, seed=seed, sensor=sensor))
     n = len(sig.y)
-    behaviours, phase_idx = sig.segmentation.phase_per_frame()
-    names = [f"{b}/{PHASES[b][p]}" if b not in (None, "stand") else None for b, p in zip(behaviours, phase_idx)]
-    names = (names + [None] * n)[:n]
+    names = (phase_labels(sig.segmentation) + [None] * n)[:n]
     motion30 = motion.resample(FRAME_RATE)
     rot_g, pos_g = motion30.forward_kinematics()
     return TakeData(path, label, sig.y, sig.yaw, sig.x, motion30.skeleton, motion30.translations[:n], rot_g[:n], pos_g[:n], sig.pose.heading[:n], names)
