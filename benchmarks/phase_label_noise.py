@@ -5,10 +5,11 @@
 Each of the model's own validation takes (its provenance; found by name and hash
 under ``--data``) is segmented as evaluation does (the model's segmentation
 settings), then again with the contact thresholds (heel and toe heights, then
-their speeds) ``--change`` higher and lower; reported per variant: the share of
-the frames with a gait phase whose label is the same (``exact``), the same within
-a frame (``within_a_frame``, as ``phase_agreement_1f``), and ``exact`` on forward
-walking alone. The thresholds were set by eye (``ContactThresholds``), so these
+their speeds) ``--change`` higher and lower; reported per variant, scored as an
+estimator's phases are (:func:`gaitcast.models.evaluation.scoring.phase_sums`,
+the first segmentation as the truth): the share of the frames with a gait phase
+whose label is the same (``exact``), the same as one within a frame
+(``within_a_frame``, ``phase_agreement_1f``), and ``exact`` on forward walking alone. The thresholds were set by eye (``ContactThresholds``), so these
 are what an estimator's phase agreement cannot be told apart from.
 
 Not a test: the numbers go into the README's "How good" and the closing note of
@@ -23,36 +24,28 @@ import os
 import sys
 from dataclasses import replace
 
-from gaitcast.models.evaluation.scoring import find_training_files, phase_labels
+from gaitcast.errors import DataError
+from gaitcast.models.evaluation.scoring import find_training_files, phase_labels, phase_sums
 from gaitcast.models.learning.hmm import HierarchicalModel
-from gaitcast.models.learning.training import TrainConfig, take_signals
+from gaitcast.models.learning.segmentation import SegmentationConfig, segment_motion
+from gaitcast.models.learning.training import TrainConfig
 from gaitcast.models.motion import canonical
 from gaitcast.models.motion.retarget import load_take
 from gaitcast.models.motion.samples import resolve_model
-from gaitcast.models.sensor.virtual_imu import NoiseModel
 
 
-def labels(path: str, config: TrainConfig) -> list[str | None]:
+def labels(path: str, config: SegmentationConfig) -> list[str | None]:
     """Per 30 Hz frame the take's ``behaviour/phase`` (None outside a gait phase), as evaluation labels it."""
     motion = load_take(path).motion
-    sig = take_signals(motion, canonical.joint_map(motion.skeleton), config, NoiseModel.level("low", misalign_deg=0.0, seed=0, sensor="ideal"))
-    return phase_labels(sig.segmentation)
+    return phase_labels(segment_motion(motion, canonical.joint_map(motion.skeleton), config))
 
 
-def agreement(reference: list[str | None], other: list[str | None]) -> dict[str, float]:
-    """``exact``, ``within_a_frame`` and ``walking_exact`` of ``other`` against ``reference``, and the frames counted."""
-    n = exact = near = walking = walking_exact = 0
-    for t in range(min(len(reference), len(other))):
-        a = reference[t]
-        if a is None:
-            continue
-        n += 1
-        exact += a == other[t]
-        near += a in other[max(t - 1, 0) : t + 2]
-        if a.startswith("walk/"):
-            walking += 1
-            walking_exact += a == other[t]
-    return {"frames": n, "exact": exact, "within_a_frame": near, "walking_frames": walking, "walking_exact": walking_exact}
+def agreement(truth: list[str | None], other: list[str | None]) -> dict[str, int]:
+    """Frames agreeing (``exact``, ``within_a_frame``, ``walking_exact``) and counted (``frames``, ``walking_frames``)."""
+    both = phase_sums(truth, other)
+    walking = phase_sums([a if a is not None and a.startswith("walk/") else None for a in truth], other)
+    return {"exact": both["phase_agreement"][0], "within_a_frame": both["phase_agreement_1f"][0], "frames": both["phase_agreement"][1],
+            "walking_exact": walking["phase_agreement"][0], "walking_frames": walking["phase_agreement"][1]}
 
 
 def main() -> None:
@@ -63,9 +56,14 @@ def main() -> None:
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     model = HierarchicalModel.load(resolve_model(args.model))
-    paths = find_training_files(model, [args.data], which="validation_files")
-    base = TrainConfig.of_model(model)
-    c = base.segmentation.contacts
+    try:
+        paths = find_training_files(model, [args.data], which="validation_files")
+    except DataError as exc:
+        raise DataError(f"{str(exc).split(' (')[0]} (set --data to the folder the model was trained from)") from None
+    if not paths:
+        raise DataError(f"{args.model}: the model records no validation takes")
+    base = TrainConfig.of_model(model).segmentation
+    c = base.contacts
     variants = {}
     for sign, word in ((1, "higher"), (-1, "lower")):
         f = 1.0 + sign * args.change
@@ -74,7 +72,7 @@ def main() -> None:
     reference = {path: labels(path, base) for path in paths}
     report = {"model": args.model, "takes": len(paths), "change": args.change, "variants": {}}
     for name, contacts in variants.items():
-        config = replace(base, segmentation=replace(base.segmentation, contacts=contacts))
+        config = replace(base, contacts=contacts)
         total: dict[str, int] = {}
         for path in paths:
             for key, value in agreement(reference[path], labels(path, config)).items():
@@ -93,4 +91,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except DataError as exc:  # a missing or changed take, no validation takes: said, not a traceback
+        sys.exit(f"phase_label_noise: {exc}")

@@ -43,14 +43,16 @@ frame) and the few states near the belief. So:
   0``; ``alpha > 0`` unless it underflowed; ``alpha`` is 0 and ``z`` -1 at the
   others). The *touched* list: those :func:`predict_sparse` predicted (``pred >
   0``; ``pred`` is 0 at the others); it skips the successors of states too light
-  to lift them above the beam cut.
+  to lift them above the interior states' cut (``max(beam, interior_beam)`` times
+  the largest prediction; the starts' is ``beam``'s).
 
 The kernels sweep the segments in order together with the listed states, which
 come segment after segment too, and compute each value as the dense kernels do,
 in their order: from the same filtered mass, the prediction and a segment's mass
 and best state are the dense ones bit for bit. Only the scaling's sums (in
 :func:`update_sparse` and :func:`reinterpolate_sparse`) run in another order, so
-the filtered mass differs from the dense one by rounding. The table ``segments``
+the filtered mass differs from the dense one by rounding, and the phase
+posterior's where a phase's segments are not contiguous (a trained model's are). The table ``segments``
 (G, 6) int64 has columns :data:`SEG_INTERIOR` ... :data:`SEG_NEXT_GROUP`.
 
 - :func:`uniform_prediction`, :func:`uniform_mass`: the prior as a prediction and
@@ -228,9 +230,10 @@ def update(
         ``sum(log sigma_r)`` per row (minus the log of the Gaussians' normaliser,
         less ``D/2 log 2 pi``).
     beam : float
-        States with ``pred <= beam * max(pred)`` are pruned (0: none).
+        States with ``pred <= beam * max(pred)`` are pruned (0: none by this cut).
     interior_beam : float
-        States that are not segment starts are pruned below ``max(beam, interior_beam) * max(pred)``.
+        States that are not segment starts are pruned at ``pred <= max(beam,
+        interior_beam) * max(pred)`` (0: by ``beam`` alone).
     is_start : (S,) bool
         Whether each state is a segment's first.
     z : (S,) float64
@@ -347,7 +350,6 @@ def _rank_segments(
 ) -> None:
     """:func:`summarise`'s choice of the heaviest segments, their weights and
     candidates, from the segments' mass and best states (arguments as there)."""
-    k = top.shape[0]
     best_phase = 0
     for p in range(phase_posterior.shape[0]):
         if phase_posterior[p] > phase_posterior[best_phase]:
@@ -356,26 +358,25 @@ def _rank_segments(
     lightest = -1.0  # the mass of top[k - 1] once the K are filled (kept here: one compare per segment)
     for g in range(segment_mass.shape[0]):
         m = segment_mass[g]
-        if m <= lightest or (phase_only and segment_phase[g] != best_phase):
-            continue
-        filled = _insert_top(segment_mass, top, filled, g, m)
-        if filled == k:
-            lightest = segment_mass[top[k - 1]]
+        if m > lightest and not (phase_only and segment_phase[g] != best_phase):
+            filled, lightest = _offer_top(segment_mass, top, filled, g, m)
     _weigh_top(segment_mass, segment_best, filled, power, top, weights, candidates)
 
 
 @njit(cache=True)
-def _insert_top(segment_mass: np.ndarray, top: np.ndarray, filled: int, g: int, m: float) -> int:
+def _offer_top(segment_mass: np.ndarray, top: np.ndarray, filled: int, g: int, m: float) -> tuple[int, float]:
     """Put segment ``g`` (mass ``m``, heavier than ``top[K - 1]`` once the K are
     filled) in its place in ``top`` (heaviest first; ties: the lower index, seen
-    first, first). Returns how many of ``top`` are filled."""
+    first, first). Returns how many of ``top`` are filled, and the mass a segment
+    must exceed to enter (-1 until the K are filled)."""
     k = top.shape[0]
     pos = filled if filled < k else k - 1
     while pos > 0 and segment_mass[top[pos - 1]] < m:
         top[pos] = top[pos - 1]
         pos -= 1
     top[pos] = g
-    return filled + 1 if filled < k else k
+    filled = filled + 1 if filled < k else k
+    return filled, segment_mass[top[k - 1]] if filled == k else -1.0
 
 
 @njit(cache=True)
@@ -870,7 +871,7 @@ def update_sparse(
     active: np.ndarray,
 ) -> tuple[float, float, float]:
     """:func:`update` on :func:`predict_sparse`'s prediction: the emissions of the
-    starts and the touched states above the beam cut.
+    starts above the beam's cut and of the touched states above the interior states' cut.
 
     Parameters
     ----------
@@ -1023,12 +1024,11 @@ def summarise_sparse(
     # A phase's mass summed in a register while its segments run on (a model keeps
     # them together): adding into phase_posterior[...] each time waits for the
     # last store. The same sums, in the same order, where a phase's segments are contiguous.
-    phase = segment_phase[0] if segments.shape[0] else 0
+    phase = segment_phase[0]
     mass = 0.0
     # Without phase_only the heaviest are ranked in this pass (_rank_segments' rule, the same result).
-    k = top.shape[0]
     filled = 0
-    lightest = np.inf if phase_only else -1.0
+    lightest = -1.0
     for g in range(segments.shape[0]):
         end = segments[g, SEG_INTERIOR] + segments[g, SEG_LENGTH] - 1
         best = g
@@ -1046,12 +1046,9 @@ def summarise_sparse(
             phase = segment_phase[g]
             mass = 0.0
         mass += m
-        if m > lightest:
-            filled = _insert_top(segment_mass, top, filled, g, m)
-            if filled == k:
-                lightest = segment_mass[top[k - 1]]
-    if segments.shape[0]:
-        phase_posterior[phase] += mass
+        if not phase_only and m > lightest:
+            filled, lightest = _offer_top(segment_mass, top, filled, g, m)
+    phase_posterior[phase] += mass
     if phase_only:  # the most probable phase is known only now
         _rank_segments(segment_mass, segment_best, segment_phase, phase_posterior, power, top, weights, candidates, phase_only)
     else:

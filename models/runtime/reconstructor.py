@@ -367,9 +367,9 @@ class RuntimeConfig:
     interior_beam : float
         Relative mass below which states other than segment starts are pruned
         (0: ``beam``'s). The starts keep the recovery floor's share (1e-3 over
-        12,096 starts on the default: 8e-8 each), which a ``beam`` above it
-        would cut (on the default's 72 validation takes, HMM: 7.46 cm at 1e-7,
-        8.98 at 1e-6); inside the segments a cut of 1e-5 costs 7.46 -> 7.48 cm
+        12,096 starts on the default: 8e-8 each), which a cut ``beam *
+        max(pred)`` above it would remove (on the default's 72 validation takes,
+        HMM: 7.46 cm at ``beam`` 1e-7, 8.98 at 1e-6); inside the segments a cut of 1e-5 costs 7.46 -> 7.48 cm
         there and cuts the step's p99 by a third (side by side).
     k : int
         Segments interpolated; 0: the model's own choice (made in training on
@@ -499,7 +499,8 @@ class RuntimeConfig:
             raise ValueError("emission_factor must be positive")
 
 
-RECORDED_BEFORE = {"phase_widths": 0.0, "regression_joints": "all", "k": 0, "take_continuity": 0.0, "estimator": "hmm", "candidates": "all", "reactive": False}
+RECORDED_BEFORE = {"phase_widths": 0.0, "regression_joints": "all", "k": 0, "take_continuity": 0.0, "estimator": "hmm", "candidates": "all", "reactive": False,
+                   "interior_beam": 0.0}
 """What a runtime setting an older recording's header lacks did then (before it
 existed, or before its default changed from "the model's"), so that a replay
 reproduces the live run."""

@@ -170,16 +170,28 @@ def test_update_equals_the_numpy_reference(seed, beam, interior_beam):
         assert np.all(alpha[between & is_start] > 0.0)
 
 
+def summary_case(model, rng: np.random.Generator, case: str, where: str = "everywhere") -> tuple[np.ndarray, int]:
+    """A filtered mass (S,) and K for the summary tests: K of 3 (or G), K above G
+    (unfilled slots), or every segment's mass the same (ties: on the starts only)."""
+    a = model.arrays
+    g = len(a["segment_start"])
+    if case == "ties":
+        alpha = np.zeros(model.num_states)
+        alpha[a["segment_start"]] = 1.0 / g
+        return alpha, min(3, g)
+    return sparse_mass(rng, model.num_states, where), (g + 2 if case == "k-above-g" else min(3, g))
+
+
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("power", [1.0, 0.5])
 @pytest.mark.parametrize("phase_only", [False, True], ids=["all", "phase"])
-def test_summarise_equals_the_numpy_reference(seed, power, phase_only):
+@pytest.mark.parametrize("case", ["k3", "k-above-g", "ties"])
+def test_summarise_equals_the_numpy_reference(seed, power, phase_only, case):
     model = random_model(seed)
     a = model.arrays
     rng = np.random.default_rng(300 + seed)
-    alpha = rng.dirichlet(np.ones(model.num_states))
+    alpha, k = summary_case(model, rng, case)
     g, p = len(a["segment_start"]), len(a["phase_next"])
-    k = min(3, g)
     mass, best, top, w, cand, post = np.empty(g), np.empty(g, np.int64), np.empty(k, np.int64), np.empty(k), np.empty(k, np.int64), np.empty(p)
     i64 = lambda v: v.astype(np.int64)  # noqa: E731
     kernels.summarise(alpha, i64(a["segment_start"]), i64(a["segment_length"]), i64(a["segment_phase"]), mass, best, power, top, w, cand, post, phase_only)
@@ -444,19 +456,26 @@ def test_the_sparse_prior_is_uniform():
 @pytest.mark.parametrize("power", [1.0, 0.5])
 @pytest.mark.parametrize("phase_only", [False, True], ids=["all", "phase"])
 @pytest.mark.parametrize("where", ["everywhere", "some"])
-def test_the_sparse_summarise_equals_the_numpy_reference(seed, power, phase_only, where):
+@pytest.mark.parametrize("case", ["k3", "k-above-g", "ties"])
+@pytest.mark.parametrize("phases", ["contiguous", "shuffled"])
+def test_the_sparse_summarise_equals_the_numpy_reference(seed, power, phase_only, where, case, phases):
+    """Also with K above the segments, with every segment's mass the same, and with
+    a phase's segments apart (the phase posterior is summed run by run)."""
     model = random_model(seed)
     a = model.arrays
     rng = np.random.default_rng(900 + seed)
-    alpha = sparse_mass(rng, model.num_states, where)
+    alpha, k = summary_case(model, rng, case, where)
     g, p = len(a["segment_start"]), len(a["phase_next"])
-    k = min(3, g)
+    segment_phase = a["segment_phase"].astype(np.int64)
+    if phases == "shuffled":
+        segment_phase = rng.permutation(segment_phase)
+        assert np.count_nonzero(np.diff(segment_phase)) > len(np.unique(segment_phase)) - 1 or g < 4  # some phase comes back
     sp = SparseState(sparse_layout(forward_plan(model)))
     sp.filtered(alpha)
     mass, best, top, w, cand, post = np.empty(g), np.empty(g, np.int64), np.empty(k, np.int64), np.empty(k), np.empty(k, np.int64), np.empty(p)
-    kernels.summarise_sparse(sp.alpha, sp.active, sp.counts, sp.layout.segments, a["segment_phase"].astype(np.int64), sp.layout.order,
+    kernels.summarise_sparse(sp.alpha, sp.active, sp.counts, sp.layout.segments, segment_phase, sp.layout.order,
                              mass, best, power, top, w, cand, post, phase_only)
-    ref = summarise_reference(alpha, a["segment_start"], a["segment_length"], a["segment_phase"], k, p, power, phase_only)
+    ref = summarise_reference(alpha, a["segment_start"], a["segment_length"], segment_phase, k, p, power, phase_only)
     n = len(ref[2])
     for got, want in zip((mass, sp.layout.order[best], top[:n], w[:n], cand[:n], post), ref):
         np.testing.assert_allclose(got, want, rtol=1e-12, err_msg=f"seed {seed}")

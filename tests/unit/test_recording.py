@@ -381,10 +381,10 @@ def test_a_replay_runs_with_the_settings_the_recording_was_made_with(caplog):
 
     today = dataclasses.asdict(RuntimeConfig())
     assert recorded_runtime(today) == RuntimeConfig()
-    older = {k: v for k, v in today.items() if k not in ("phase_widths", "regression_joints", "take_continuity")}
+    older = {k: v for k, v in today.items() if k not in ("phase_widths", "regression_joints", "take_continuity", "interior_beam")}
     older.update(k=None, emission_factor=0.5, future_knob=3)
     got = recorded_runtime(older)
-    assert (got.phase_widths, got.regression_joints, got.k, got.emission_factor, got.take_continuity) == (0.0, "all", 0, 0.5, 0.0)
+    assert (got.phase_widths, got.regression_joints, got.k, got.emission_factor, got.take_continuity, got.interior_beam) == (0.0, "all", 0, 0.5, 0.0, 0.0)
     assert "future_knob" in caplog.text
     with pytest.raises(DataError, match="rec.gcr: recorded runtime settings: .*regression_joints"):
         recorded_runtime({"regression_joints": "arms"}, "rec.gcr")

@@ -110,3 +110,26 @@ def test_a_sparse_step_allocates_no_arrays(default_model, walk_with_gaps, config
     y[40:45] = np.nan
     peak = step_allocation_peak(Reconstructor(default_model, RuntimeConfig(estimator="hmm", **config)), y)
     assert peak < 2048, f"{peak} bytes allocated at the peak of a step"
+
+
+@pytest.mark.parametrize("forward", ["sparse", "dense"])
+def test_the_interior_beam_reaches_both_steps(small_model, forward):
+    """``interior_beam`` is the interior states' cut in either step: with it, no
+    state inside a segment whose prediction was at or below it holds mass, the
+    starts below it still do, and fewer states hold mass than without it."""
+    model, _ = small_model
+    y = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig()).y[:60]
+    cut = 0.05
+    recs = [Reconstructor(model, RuntimeConfig(estimator="hmm", forward=forward, interior_beam=b)) for b in (0.0, cut)]
+    active = np.zeros(2)
+    starts_below = 0
+    for yt in y:
+        for r, rec in enumerate(recs):
+            rec.step(yt)
+            active[r] += rec.active_states
+        rec = recs[1]
+        start = np.arange(len(rec._alpha)) < len(rec._segment_start) if forward == "sparse" else rec._is_start
+        below = rec._pred <= cut * rec._pred.max()
+        assert np.all(rec._alpha[below & ~start] == 0.0)
+        starts_below += np.count_nonzero(rec._alpha[below & start] > 0.0)
+    assert starts_below > 0 and active[1] < active[0]
