@@ -196,6 +196,23 @@ def exp_nonpositive(x: float) -> float:
     return p * _POW2[int(k) + 1022]
 
 
+@njit(cache=True, fastmath=True)
+def keep_state(i: int, templates: np.ndarray, y: np.ndarray, inv_sigma: np.ndarray, row: np.ndarray, log_det: np.ndarray, z: np.ndarray, alpha: np.ndarray) -> float:
+    """A kept state's emission (see :func:`update`): ``z[i]``, its squared
+    Mahalanobis distance to ``y``, written, and its energy ``e = z + 2 log_det``
+    held in ``alpha[i]`` until the smallest is known (reading ``log_det[row[i]]``
+    again for the weights made their pass 4x slower); returns ``e``."""
+    r0 = row[i]
+    acc = 0.0
+    for k in range(templates.shape[1]):
+        r = (y[k] - templates[i, k]) * inv_sigma[r0, k]
+        acc += r * r
+    z[i] = acc
+    e = acc + 2.0 * log_det[r0]
+    alpha[i] = e
+    return e
+
+
 @njit(cache=True)
 def emission_weight(pred: float, e: float, emin: float) -> float:
     """A state's predicted mass times its emission, relative to the best's:
@@ -251,7 +268,7 @@ def update(
     zmean : float
         The posterior mean of ``z`` (how well the frame fits; see confidence).
     """
-    s, d = templates.shape
+    s = templates.shape[0]
     top = 0.0
     for i in range(s):
         if pred[i] > top:
@@ -261,16 +278,7 @@ def update(
     emin = 1e300  # finite sentinels: fastmath assumes no infinities
     for i in range(s):
         if pred[i] > (cut if is_start[i] else cut_interior) and pred[i] > 0.0:
-            r0 = row[i]
-            acc = 0.0
-            for k in range(d):
-                r = (y[k] - templates[i, k]) * inv_sigma[r0, k]
-                acc += r * r
-            z[i] = acc
-            e = acc + 2.0 * log_det[r0]
-            alpha[i] = e  # held here until emin is known: reading log_det[row[i]] again made the weights' pass 4x slower
-            if e < emin:
-                emin = e
+            emin = min(emin, keep_state(i, templates, y, inv_sigma, row, log_det, z, alpha))
         else:
             z[i] = -1.0
     c = 0.0
@@ -898,7 +906,6 @@ def update_sparse(
     log_scale, emin, zmean : float
         As :func:`update`'s.
     """
-    d = templates.shape[1]
     for a in range(counts[N_ACTIVE]):
         alpha[active[a]] = 0.0
         z[active[a]] = -1.0
@@ -906,16 +913,7 @@ def update_sparse(
     emin = 1e300  # finite sentinels: fastmath assumes no infinities
     for i in range(g_count):
         if pred[i] > cut and pred[i] > 0.0:
-            r0 = row[i]
-            acc = 0.0
-            for k in range(d):
-                r = (y[k] - templates[i, k]) * inv_sigma[r0, k]
-                acc += r * r
-            z[i] = acc
-            e = acc + 2.0 * log_det[r0]
-            alpha[i] = e  # held here until emin is known, as in update
-            if e < emin:
-                emin = e
+            emin = min(emin, keep_state(i, templates, y, inv_sigma, row, log_det, z, alpha))
         else:
             z[i] = -1.0
     kept = 0
@@ -923,16 +921,7 @@ def update_sparse(
     for q in range(counts[N_TOUCHED]):
         i = touched[q]
         if pred[i] > cut_interior:
-            r0 = row[i]
-            acc = 0.0
-            for k in range(d):
-                r = (y[k] - templates[i, k]) * inv_sigma[r0, k]
-                acc += r * r
-            z[i] = acc
-            e = acc + 2.0 * log_det[r0]
-            alpha[i] = e
-            if e < emin:
-                emin = e
+            emin = min(emin, keep_state(i, templates, y, inv_sigma, row, log_det, z, alpha))
             active[kept] = i
             kept += 1
     counts[N_ACTIVE] = kept
