@@ -56,10 +56,7 @@ def main() -> None:
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     model = HierarchicalModel.load(resolve_model(args.model))
-    try:
-        paths = find_training_files(model, [args.data], which="validation_files")
-    except DataError as exc:
-        raise DataError(f"{str(exc).split(' (')[0]} (set --data to the folder the model was trained from)") from None
+    paths = find_training_files(model, [args.data], "validation_files", hint="set --data to the folder the model was trained from")
     if not paths:
         raise DataError(f"{args.model}: the model records no validation takes")
     base = TrainConfig.of_model(model).segmentation

@@ -110,10 +110,11 @@ def label_of(path: str, pattern: str = DEFAULT_LABEL) -> str:
     return m.group(1) if m and m.groups() and m.group(1) else stem
 
 
-def find_training_files(model: HierarchicalModel, search_dirs: list[str], which: str = "train_files") -> list[str]:
+def find_training_files(model: HierarchicalModel, search_dirs: list[str], which: str = "train_files",
+                        hint: str = "the baselines need them: pass --train-dir, or --no-baselines") -> list[str]:
     """The model's training (or validation) takes on this machine, by name and hash,
     searched for in ``search_dirs`` and every folder below them (a corpus with a
-    folder per subject).
+    folder per subject); ``hint``: what the error for a missing take tells the user to do.
 
     Raises
     ------
@@ -130,7 +131,7 @@ def find_training_files(model: HierarchicalModel, search_dirs: list[str], which:
     for entry in model.meta.get("provenance", {}).get(which, []):
         candidates = by_name.get(entry["file"], [])
         if not candidates:
-            raise DataError(f"{entry['file']}: one of the model's {which.replace('_', ' ')} is not in {', '.join(search_dirs) or 'any directory'} or below (the baselines need them: pass --train-dir, or --no-baselines)")
+            raise DataError(f"{entry['file']}: one of the model's {which.replace('_', ' ')} is not in {', '.join(search_dirs) or 'any directory'} or below ({hint})")
         match = next((c for c in candidates if file_sha256(c) == entry["sha256"]), None)
         if match is None:
             raise DataError(f"{candidates[0]}: differs from the file the model was trained on (sha256 mismatch)")

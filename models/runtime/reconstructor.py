@@ -274,7 +274,7 @@ class HeadingFilter:
         if self._frames:
             self.heading += yaw_delta
         self._frames += 1
-        # math, not numpy: these are scalars, and numpy's call costs 20 times more on one.
+        # math, not numpy: these are scalars (numpy's per-call cost was 7-9 us of a step).
         if self.gain <= 0 or not math.isfinite(sensor_yaw) or rel_cos * rel_cos + rel_sin * rel_sin < 0.01:
             return self.heading
         estimate = sensor_yaw - math.atan2(rel_sin, rel_cos)
