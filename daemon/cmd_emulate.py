@@ -298,6 +298,7 @@ def run_emulator(
             packets = sensor.stream(now)
             if packets:
                 port.write(wire.apply(packets), stats)
+            sensor.prepare()
             if not commanded:
                 stats.packets_before_first_command = sensor.packets_sent
             stats.packets = sensor.packets_sent

@@ -332,6 +332,14 @@ class EmulatedSensor:
             self._next_due = self._stream_start + self._sent * self.stream_interval
         return bytes(out)
 
+    def prepare(self) -> None:
+        """Compose the next stream packet's data before it is due (a sensor's
+        firmware has it ready): its send then costs no packing, and the delay
+        from its stamp to its write is the same on the source's first loop (packed
+        then: ~80 us a packet) as after it (cached). Call it after writing."""
+        if self.streaming and self._next_due < self._stream_end:
+            self._stream_data(self._next_due)
+
     def _stream_data(self, now: float) -> bytes:
         # The data of a looped source sample under the same settings are the same
         # bytes: packed once (a crowd benchmark runs a dozen emulators beside the daemons).

@@ -45,7 +45,7 @@ from typing import Protocol
 import numpy as np
 import serial
 
-from gaitcast.daemon.sensor_clock import HostClockMap, SensorTimeline
+from gaitcast.daemon.sensor_clock import HostClockMap, SensorTimeline, sample_time
 from gaitcast.errors import DeviceError
 from gaitcast.models.sensor.features import FRAME_RATE
 from gaitcast.models.sensor.virtual_imu import GRAVITY
@@ -291,10 +291,11 @@ class ThreeSpaceSensor:
     def clock_health(self) -> dict[str, float | int]:
         """The host-clock map's state: ``drift_ppm``; ``windows`` in its fit (known
         from 3; 30 when settled); ``outliers``, windows it left out (spoiled by
-        corrupt timestamps); ``residual_us``, the windows' median height above the
+        corrupt timestamps); ``retracted``, samples kept out of its envelope (found
+        corrupt after they were handed out); ``residual_us``, the windows' median height above the
         fitted line (the transport's jitter, plus up to a filter tick)."""
         c = self._clock
-        return {"drift_ppm": round(c.drift_ppm, 2), "windows": c.windows, "outliers": c.outliers, "residual_us": round(c.residual_us, 1)}
+        return {"drift_ppm": round(c.drift_ppm, 2), "windows": c.windows, "outliers": c.outliers, "retracted": c.retracted, "residual_us": round(c.residual_us, 1)}
 
     def start(self) -> None:
         """Start the reader thread (it connects, streams and reconnects by itself)."""
@@ -613,13 +614,14 @@ class ThreeSpaceSensor:
         """One stream packet: u32 sensor timestamp (us) and its ten values
         (quaternion x, y, z, w; gyro rad/s; accelerometer g)."""
         self._own.packets += 1
-        t = self._timeline.accept(timestamp)
-        if t is None:
+        timed = sample_time(self._timeline, self._clock, timestamp, receive_ns)
+        if timed is None:
             return
+        t, host_ns = timed
         x, y, z, w, gx, gy, gz, ax, ay, az = values
         sample = ImuSample(
             sensor_time=t,
-            host_time_ns=self._clock.update(t, receive_ns),
+            host_time_ns=host_ns,
             receive_ns=receive_ns,
             accel=(ax * GRAVITY, ay * GRAVITY, az * GRAVITY),
             gyro=(gx, gy, gz),

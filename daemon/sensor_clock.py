@@ -10,7 +10,8 @@ re-anchors on them and continues, so the output never goes backwards.
 
 :class:`HostClockMap` estimates ``host = sensor + offset(t)``: the offset is the
 lower envelope of (host receive time - sensor time) (the packets that waited least
-in buffers), taken per one-second window robustly (a low rank, not the minimum),
+in buffers), taken per one-second window robustly (a low rank, not the minimum,
+and without the samples the timeline found corrupt after handing them out),
 and the lower support line of the last windows tracks the drift between the two
 oscillators, unmoved by corrupted timestamps, drops, duplicates, a backlog and a
 sensor's filter-tick stamping.
@@ -50,6 +51,9 @@ class SensorTimeline:
         Times the u32 counter wrapped.
     duplicates : int
         Timestamps equal to the previous one (dropped, not counted as corrupt).
+    retracted : int
+        Of the ``rejected``, those found out after being handed out as the last
+        sample (the host-clock map takes them back: :meth:`HostClockMap.retract`).
     gaps : int
         Samples missing by the nominal interval: never received, or received but
         dropped because their time fell behind a corrupt timestamp already emitted.
@@ -60,7 +64,7 @@ class SensorTimeline:
         self.interval_us = max(1, int(round(interval * 1e6)))
         self.max_step_us = int(max_step * 1e6)
         self.confirm = confirm
-        self.rejected = self.duplicates = self.reanchors = self.wraps = self.gaps = 0
+        self.rejected = self.duplicates = self.reanchors = self.wraps = self.gaps = self.retracted = 0
         self._last_raw: int | None = None  # the last accepted raw timestamp
         self._time_us = 0  # its unwrapped time
         self._previous: tuple[int, int, int, bool] | None = None  # (raw, time, gaps, wrapped) before it
@@ -111,6 +115,7 @@ class SensorTimeline:
                 # The last accepted timestamp jumped ahead and this one contradicts it:
                 # it was corrupt. Undo it and continue from the one before.
                 self.rejected += 1
+                self.retracted += int(self._out_us == self._time_us)
                 self.gaps -= prev_gaps
                 self.wraps -= int(prev_wrapped)
                 self._last_raw, self._time_us, self._previous = prev_raw, prev_time, None
@@ -201,6 +206,9 @@ class HostClockMap:
         self._smallest: list[float] = []  # the window's k smallest offsets, sorted
         self._count = 0
         self._fit: tuple[float, float] | None = None  # offset ns = a + b * sensor s
+        self._pending: tuple[float, float] | None = None  # the last observation, until the next confirms it
+        self.retracted = 0
+        """Observations taken back (:meth:`retract`) since the reset."""
         self.outliers = 0
         """Windows left out of the current fit (spoiled below the rest)."""
         self.residual_us = 0.0
@@ -226,8 +234,37 @@ class HostClockMap:
         return len(self._envelope)
 
     def update(self, sensor_s: float, host_ns: int) -> int:
-        """Add one observation; return the host time (ns) mapped for ``sensor_s``."""
+        """Add one observation; return the host time (ns) mapped for ``sensor_s``.
+
+        The observation joins the envelope when the next one arrives, unless
+        :meth:`retract` takes it back first."""
+        self._commit()
         offset = host_ns - sensor_s * 1e9
+        if self._fit is not None:
+            a, b = self._fit
+            estimate = min(a + b * sensor_s, offset)  # never later than the packet arrived
+        else:
+            estimate = min(offset, self._smallest[0] if self._smallest else np.inf, min((m[1] for m in self._envelope), default=np.inf))
+        self._pending = (sensor_s, offset)
+        mapped = max(sensor_s * 1e9 + estimate, self._last_out + 1)
+        self._last_out = mapped
+        return int(mapped)
+
+    def retract(self) -> None:
+        """The last observation was corrupt (its timestamp jumped ahead, as the next
+        contradicts): keep it out of the envelope. A timestamp corrupted forward
+        gives an offset too small by up to ``max_step``, and a window holding
+        ``k`` of them would pull the line down with it."""
+        if self._pending is not None:
+            self._pending = None
+            self.retracted += 1
+
+    def _commit(self) -> None:
+        """The pending observation into its window's envelope."""
+        if self._pending is None:
+            return
+        sensor_s, offset = self._pending
+        self._pending = None
         if self._window_start is None:
             self._window_start = sensor_s
         if sensor_s - self._window_start >= self.window:
@@ -238,14 +275,6 @@ class HostClockMap:
             insort(smallest, offset)
             del smallest[self.k :]
         self._count += 1
-        if self._fit is not None:
-            a, b = self._fit
-            estimate = min(a + b * sensor_s, offset)  # never later than the packet arrived
-        else:
-            estimate = min(smallest[0], min((m[1] for m in self._envelope), default=np.inf))
-        mapped = max(sensor_s * 1e9 + estimate, self._last_out + 1)
-        self._last_out = mapped
-        return int(mapped)
 
     def _close_window(self) -> None:
         rank = self.k if self._count >= 2 * self.k else 1
@@ -297,3 +326,28 @@ def lower_support_line(t: np.ndarray, o: np.ndarray, slope: float) -> tuple[floa
             break
     b = float((o[q] - o[p]) / (t[q] - t[p]))
     return float(o[p] - b * t[p]), b
+
+
+def sample_time(timeline: SensorTimeline, clock: HostClockMap, raw: int, receive_ns: int) -> tuple[float, int] | None:
+    """One packet's timestamp through the timeline and the host-clock map.
+
+    Parameters
+    ----------
+    timeline, clock
+        The stream's timeline and map.
+    raw : int
+        The header's u32 timestamp, microseconds.
+    receive_ns : int
+        Host monotonic time the packet was read, nanoseconds.
+
+    Returns
+    -------
+    (sensor seconds, host nanoseconds), or None for a dropped timestamp. When this
+    timestamp shows that the sample handed out before it was corrupt, the map
+    takes that one back first.
+    """
+    retracted = timeline.retracted
+    t = timeline.accept(raw)
+    if timeline.retracted != retracted:
+        clock.retract()
+    return None if t is None else (t, clock.update(t, receive_ns))

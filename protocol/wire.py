@@ -181,6 +181,7 @@ FIELDS: dict[str, dict[str, Any]] = {
         "clock_drift_ppm": 0.0,
         "clock_windows": 0,
         "clock_outliers": 0,
+        "clock_retracted": 0,
         "clock_residual_us": 0.0,
     },
 }

@@ -328,20 +328,23 @@ def imu_summary(emulator, drift: float, seconds: float) -> dict:
 
 
 def test_the_clock_map_stays_true_under_the_fault_line(emulator):
-    """``gaitcast imu --json`` for 25 s against emulators with the fault line (corrupt
+    """``gaitcast imu --json`` for 30 s against emulators with the fault line (corrupt
     bytes, drops, garbage at connect, already streaming), one whose clock runs
     true and one 80 ppm fast: the drift within 20 ppm of the truth for both
-    (before the robust fit: 287 to 793 ppm off on the first). The issue's 5 ppm
-    for the second needs a longer run than CI gives it (25 s under CI's load read
-    72.4 on 2026-12-20): the next test, 60 s."""
+    (before the robust fit: 287 to 793 ppm off on the first; before the map took
+    back the timestamps found corrupt and the emulator composed packets ahead,
+    23 ppm off once in CI at 25 s; since, 25 s runs beside three busy processes:
+    within 8 ppm). The issue's 5 ppm for the second needs a longer run than CI
+    gives it: the next test, 60 s."""
     for drift in (0.0, 80.0):
         # One after the other: two emulators and two readers at once on a 2-core CI
         # machine delay the host's receive times by more than the clock map measures
         # (it once read -21 ppm for a true clock that way).
-        assert abs(imu_summary(emulator, drift, 25.0)["drift_ppm"] - drift) <= 20.0
+        summary = imu_summary(emulator, drift, 30.0)
+        assert abs(summary["drift_ppm"] - drift) <= 20.0, summary["clock"]
 
 
-@pytest.mark.skipif(os.environ.get("GAITCAST_LONG") != "1", reason="the 60 s acceptance run: set GAITCAST_LONG=1 (CI runs the 25 s one)")
+@pytest.mark.skipif(os.environ.get("GAITCAST_LONG") != "1", reason="the 60 s acceptance run: set GAITCAST_LONG=1 (CI runs the 30 s one)")
 def test_an_80_ppm_clock_under_the_fault_line_reads_within_5_ppm_in_a_minute(emulator):
     """The issue's +-5 ppm at 80 ppm under the fault line, through the real pty and
     driver (2026-12-24, idle: 81.18 over 60 s; without faults 79.09)."""

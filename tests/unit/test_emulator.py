@@ -107,6 +107,22 @@ def test_a_settings_change_mid_stream_changes_the_data_of_a_sample_played_again(
     np.testing.assert_allclose(gyro, sensor.source.gyro[i] * [-1, 1, 1], rtol=1e-6)
 
 
+def test_prepare_packs_the_next_packet_before_it_is_due(sensor, monkeypatch):
+    """After ``prepare`` the next packet streams without packing: the time from its
+    stamp to its write does not depend on whether its sample was packed before
+    (on the source's first loop it was not: a step of 60-100 us in the delay
+    9 s in, which the clock map read as 6 ppm of drift 25 s in, idle)."""
+    start(sensor)
+    sensor.stream(100.0)
+    sensor.prepare()
+    packed = []
+    real = sensor._pack_slots
+    monkeypatch.setattr(sensor, "_pack_slots", lambda now: packed.append(now) or real(now))
+    assert sensor.stream(100.005) and packed == []
+    sensor.prepare()
+    assert packed == [pytest.approx(100.010)]  # the one after it, composed ahead
+
+
 def test_natural_axes_are_left_handed_x_right(sensor):
     bare(sensor, "set_axis_directions", 0x00)
     gx, gy, gz = struct.unpack(">3f", bare(sensor, "get_corrected_gyro"))

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from gaitcast.daemon.sensor_clock import U32, HostClockMap, SensorTimeline
+from gaitcast.daemon.sensor_clock import U32, HostClockMap, SensorTimeline, sample_time
 
 
 def test_unwraps_the_u32_microsecond_counter():
@@ -154,10 +154,10 @@ def test_ten_minutes_of_a_faulty_line_keep_the_clock_true(drift, faults, filter_
     tl, clock = SensorTimeline(1 / 200.0), HostClockMap()
     worst, start = 0.0, None
     for stamp, receive_ns, true_ns in _emulated_line(600.0, drift, faults, filter_rate):
-        t = tl.accept(stamp)
-        if t is None:
+        timed = sample_time(tl, clock, stamp, receive_ns)
+        if timed is None:
             continue
-        mapped = clock.update(t, receive_ns)
+        mapped = timed[1]
         assert mapped <= receive_ns + 1_000  # never after it arrived (1 ns a packet of a backlog read at once)
         start = receive_ns if start is None else start
         if true_ns is not None and receive_ns - start > settle_s * 1e9:
@@ -165,6 +165,34 @@ def test_ten_minutes_of_a_faulty_line_keep_the_clock_true(drift, faults, filter_
     assert abs(clock.drift_ppm - drift) <= tolerance_ppm, clock.drift_ppm
     assert worst < 1.0, worst
     assert clock.windows == 30 and clock.residual_us < 1000.0  # below a filter tick's sawtooth
+
+
+def test_samples_found_corrupt_after_they_were_handed_out_leave_the_envelope():
+    """A window holding k corrupt timestamps: three jumped ahead by 10-30 ms (each
+    handed out, then contradicted by the next timestamp) and one by 1.5 ms (less
+    than a sample interval: nothing contradicts it). Their k-th smallest offset is
+    then the 1.5 ms one, below the true envelope by less than ``outlier_ms``, and
+    the line pivots on it (so it did in a real run: 156 ppm for 80); with the
+    contradicted ones taken back the k-th smallest is a good sample's. (The
+    window sits just after the middle of the fit's span, where the line pivots.)"""
+    rng = np.random.default_rng(1)
+    due_us = 1_000_000 + 5000 * np.arange(40 * 200)
+    delay_ns = 100_000 + rng.exponential(50_000, len(due_us))
+    spoiled = {int(w) * 200 + j: jump for w in (26,) for j, jump in zip((20, 60, 100, 140), (10_000, 20_000, 30_000, 1_500))}
+
+    def run(retract: bool) -> tuple[HostClockMap, SensorTimeline]:
+        tl, clock = SensorTimeline(0.005), HostClockMap()
+        if not retract:
+            clock.retract = lambda: None
+        for i, (due, delay) in enumerate(zip(due_us, delay_ns)):
+            sample_time(tl, clock, int(due + spoiled.get(i, 0)), int(due * 1000 + delay))
+        return clock, tl
+
+    clock, tl = run(retract=True)
+    assert tl.retracted == 3 and clock.retracted == 3
+    assert abs(clock.drift_ppm) < 2.0 and clock.outliers == 0
+    plain, _ = run(retract=False)
+    assert abs(plain.drift_ppm) > 20.0  # what the test guards against
 
 
 def test_a_reader_naps_until_just_before_the_frames_sample_unless_packets_beat_the_map():
