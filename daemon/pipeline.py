@@ -23,7 +23,7 @@ from gaitcast.errors import ConfigError
 from gaitcast.models.learning.hmm import HierarchicalModel
 from gaitcast.models.runtime.reconstructor import Pose, Reconstructor, RuntimeConfig
 from gaitcast.models.sensor.decimate import Decimator, Frames
-from gaitcast.models.sensor.features import FRAME_RATE, ImuFeatureConfig, imu_frame_features, sample_rows, sensor_yaw
+from gaitcast.models.sensor.features import FRAME_RATE, ImuFeatureConfig, frame_row, sample_rows
 from gaitcast.protocol.wire import FLAG_LOW_CONFIDENCE, FLAG_NO_SAMPLES, FLAG_RESET, LOW_CONFIDENCE
 
 MAX_GAP_S = 0.5
@@ -112,9 +112,9 @@ class Pipeline:
         except ValueError as e:
             raise ConfigError(f"the model's anti-alias filter: {e}") from None
         self.decimator = Decimator(self._c + 3, FRAME_RATE, max_gap=MAX_GAP_S, prefilter=prefilter)
-        self._t = np.zeros(1)
         self._rows = np.empty((64, self._c + 3))  # a read's samples' channels (grown if a read brings more)
         self._y = np.full(self._c, np.nan)
+        self._features = np.empty(self._c)  # a frame's features (frame_row writes them)
         self.seq = 0
         self.epoch = 0
         self._reset_pending = True
@@ -126,7 +126,7 @@ class Pipeline:
     def warm_up(self) -> None:
         """Compile or load the kernels before the first sample (see Reconstructor.warm_up)."""
         self.reconstructor.warm_up()
-        imu_frame_features(np.zeros((1, self._c)), self.features)
+        frame_row(np.zeros(self._c + 3), self._c, self.features.gravity_direction, self._features)
         sample_rows(np.zeros((1, 10)), self.features.gravity_direction, self._rows)
         if self.decimator.prefilter is not None:
             self.decimator.prefilter.warm_up()
@@ -161,8 +161,7 @@ class Pipeline:
         rows = self._rows
         sample_rows(np.array([(*s.accel, *s.gyro, *s.quat) for s in samples], dtype=np.float64), self.features.gravity_direction, rows)
         for i, sample in enumerate(samples):
-            self._t[0] = sample.sensor_time
-            out = self.decimator.push(self._t, rows[i : i + 1])
+            out = self.decimator.push_sample(sample.sensor_time, rows[i])
             # Bins closed by a discontinuity are from before the silence: stepped
             # first, then the belief is reset for the first frame after it.
             self._frames(out, sample.receive_ns, emit)
@@ -203,8 +202,8 @@ class Pipeline:
         made_ns = time.monotonic_ns()
         started = time.perf_counter_ns()
         if count:
-            y = imu_frame_features(values[None, : self._c], self.features)[0]
-            yaw = float(sensor_yaw(values[None, self._c :])[0])
+            y = self._features
+            yaw = frame_row(values, self._c, self.features.gravity_direction, y)
         else:
             flags |= FLAG_NO_SAMPLES
             self.empty_frames += 1

@@ -197,6 +197,22 @@ def head(h: np.ndarray, w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.n
 
 
 @njit(cache=True)
+def network_step(
+    y: np.ndarray, y_mean: np.ndarray, y_std: np.ndarray, y_scaled: np.ndarray, h0: np.ndarray, h1: np.ndarray,
+    w_i0: np.ndarray, w_h0: np.ndarray, b_i0: np.ndarray, b_h0: np.ndarray, w_i1: np.ndarray, w_h1: np.ndarray, b_i1: np.ndarray, b_h1: np.ndarray,
+    w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, gi: np.ndarray, gh: np.ndarray, hidden: np.ndarray, out: np.ndarray,
+) -> None:
+    """:func:`standardise`, the two :func:`gru_step` layers and the :func:`head` in
+    one call (one dispatch a frame, not four: on a core that slept since the last
+    frame each call costs several microseconds). Arguments as theirs: ``y`` (D,)
+    into ``y_scaled``; the states ``h0``, ``h1`` (H,) in place; ``out`` (O,) written."""
+    standardise(y, y_mean, y_std, y_scaled)
+    gru_step(y_scaled, h0, w_i0, w_h0, b_i0, b_h0, gi, gh)
+    gru_step(h0, h1, w_i1, w_h1, b_i1, b_h1, gi, gh)
+    head(h1, w1, b1, w2, b2, hidden, out)
+
+
+@njit(cache=True)
 def rot6d_to_quat(six: np.ndarray, joints: int, out: np.ndarray) -> None:
     """Rotations from the 6-D representation (6 J,) to quaternions (J, 4), w-first, w >= 0.
 
@@ -283,10 +299,7 @@ class Network:
     def step(self, y: np.ndarray) -> np.ndarray:
         """Advance by one 30 Hz frame of IMU features ``y`` (D,); non-finite
         values (a dropout) enter as the training mean. Returns :attr:`out`."""
-        standardise(y, self.y_mean, self.y_std, self._y)
-        gru_step(self._y, self._h0, *self.layers[0], self._gi, self._gh)
-        gru_step(self._h0, self._h1, *self.layers[1], self._gi, self._gh)
-        head(self._h1, *self.head, self._head, self.out)
+        network_step(y, self.y_mean, self.y_std, self._y, self._h0, self._h1, *self.layers[0], *self.layers[1], *self.head, self._gi, self._gh, self._head, self.out)
         return self.out
 
     def pose(self, reference: np.ndarray, x: np.ndarray, root: int, contacts: int, sensor_yaw: int, phase_posterior: np.ndarray) -> float:

@@ -181,6 +181,23 @@ def blend(raw: np.ndarray, prev: np.ndarray, prev2: np.ndarray, offset: np.ndarr
     return restart
 
 
+@njit(cache=True)
+def finish_pose(source: np.ndarray, n_rot: int, contacts_at: int, out: np.ndarray, local: np.ndarray, contacts: np.ndarray) -> None:
+    """The frame's output pose features and their views in one call: ``out =
+    source`` (X,), the joints' rotations ``local`` (J, 4) from its first ``n_rot =
+    4 J`` values, the feet's ``contacts`` (2,) from ``contacts_at`` clipped to [0,
+    1] (left as they are when ``contacts_at`` < 0). ``source`` may be ``out``."""
+    for i in range(out.shape[0]):
+        out[i] = source[i]
+    for j in range(n_rot // 4):
+        for k in range(4):
+            local[j, k] = out[4 * j + k]
+    if contacts_at >= 0:
+        for k in range(2):
+            v = out[contacts_at + k]
+            contacts[k] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)  # NaN stays NaN, as np.clip leaves it
+
+
 @njit(cache=True, inline="always")
 def _acos(v: float) -> float:
     return np.arccos(min(1.0, max(-1.0, v)))

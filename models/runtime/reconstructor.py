@@ -948,20 +948,19 @@ class Reconstructor:
         return bool(self._segment_take[now] == self._segment_take[before] and self._segment_phase[now] == self._phase_next[self._segment_phase[before]])
 
     def _blend(self) -> None:
+        if self._decay == 0:  # no blending (the default): the raw pose, and no history to keep
+            postprocess.finish_pose(self._raw, self.n_rot, self.columns.contacts, self._out, self._local, self._contacts)
+            return
         leader = int(self._top[0])
         unrelated = not self._related(self._leader, leader)
         self._leader = leader
-        if self._frames < 2 or self._decay == 0:
+        if self._frames < 2:
             self._out[:] = self._raw
         elif postprocess.blend(self._raw, self._prev, self._prev2, self._offset, unrelated, self._blend_cos, self._decay, self.n_rot, self._out, self._blend_scratch):
             self.blends += 1
         self._prev2[:] = self._prev if self._frames else self._out
         self._prev[:] = self._out
-        n = self.n_rot
-        self._local[:] = self._out[:n].reshape(-1, 4)
-        c = self.columns.contacts
-        if c >= 0:
-            np.clip(self._out[c : c + 2], 0.0, 1.0, out=self._contacts)
+        postprocess.finish_pose(self._out, self.n_rot, self.columns.contacts, self._out, self._local, self._contacts)
 
     def _root_motion(self, sensor_yaw: float) -> None:
         self._root.step(self._out, sensor_yaw)

@@ -25,6 +25,7 @@ start-up); the tests check the design against scipy's.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -285,12 +286,22 @@ class Decimator:
         out.append(self._push_continuous(t[start:], x[start:]))
         return Frames.concatenate(out, self.channels)
 
+    def push_sample(self, t: float, x: np.ndarray) -> Frames:
+        """:meth:`push` of one sample, ``t`` seconds and ``x`` (channels,): the
+        daemon's case, without the general path's array work unless the sample
+        starts the stream or follows a discontinuity (the same frames)."""
+        if self.origin is not None:
+            one = self._push_one(t, x)
+            if one is not None:
+                return one
+        return self.push(np.array([t]), x)
+
     def _push_one(self, t: float, x: np.ndarray) -> Frames | None:
         """The daemon's case, one sample, without the array work of the general
         path (same result); None for a discontinuity (the general path handles it)."""
         if self._last_t is not None and not -1.0 / self.rate <= t - self._last_t <= self.max_gap:
             return None
-        k = int(np.floor((t - self.origin) * self.rate + 0.5))
+        k = math.floor((t - self.origin) * self.rate + 0.5)
         if self._k is not None and k < self._k:
             self.late += 1
             return self._empty

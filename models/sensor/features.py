@@ -152,6 +152,38 @@ def imu_frame_features(values: np.ndarray, config: ImuFeatureConfig) -> np.ndarr
     return y
 
 
+@njit(cache=True)
+def frame_row(values: np.ndarray, c: int, gravity_direction: bool, y: np.ndarray) -> float:
+    """:func:`imu_frame_features` and :func:`sensor_yaw` of one decimated row in one
+    call (the daemon's path: a frame's handful of numpy calls cost 50-90 us on a
+    core that slept since the last frame).
+
+    Parameters
+    ----------
+    values : (C + 3,) float64
+        A row of the daemon's decimator: the C sample channels, then the sensor's
+        forward axis in the world.
+    c : int
+        C, the sample channels (9 with the gravity direction, else 6).
+    gravity_direction : bool
+        As :attr:`ImuFeatureConfig.gravity_direction`.
+    y : (C,) float64
+        Written: the frame's features.
+
+    Returns
+    -------
+    float
+        The sensor's yaw, radians.
+    """
+    for k in range(c):
+        y[k] = values[k]
+    if gravity_direction:
+        norm = np.sqrt(values[6] * values[6] + values[7] * values[7] + values[8] * values[8])
+        for k in range(6, 9):
+            y[k] = values[k] / norm if norm > 1e-9 else 0.0
+    return np.arctan2(values[c], values[c + 2])
+
+
 def imu_features(
     stream: ImuStream, config: ImuFeatureConfig = ImuFeatureConfig(), origin: float = 0.0, n_frames: int | None = None
 ) -> tuple[Frames, np.ndarray]:

@@ -148,8 +148,9 @@ def test_low_pass_needs_a_rate_above_twice_its_cutoff():
 
 def test_filtered_decimation_chunked_equals_sample_by_sample_and_restarts_at_jumps():
     """With the prefilter, as without it: chunks, gaps, a late sample and a clock
-    jump give the frames of one sample at a time; after the jump the filter starts
-    afresh (as a new take would)."""
+    jump give the frames of one sample at a time (through ``push`` and through the
+    daemon's ``push_sample``); after the jump the filter starts afresh (as a new
+    take would)."""
     rng = np.random.default_rng(5)
     # After the jump, 190 Hz: no sample falls exactly on a bin edge, where the two
     # ways of placing the bins could round differently.
@@ -160,9 +161,12 @@ def test_filtered_decimation_chunked_equals_sample_by_sample_and_restarts_at_jum
     d = Decimator(3, prefilter=LowPass(3, 200.0, 8.0))
     one = [d.push(t[i : i + 1], x[i : i + 1]) for i in range(len(t))] + [d.flush()]
     d = Decimator(3, prefilter=LowPass(3, 200.0, 8.0))
+    sampled = [d.push_sample(float(t[i]), x[i]) for i in range(len(t))] + [d.flush()]
+    assert d.discontinuities == 1 and d.late == 1
+    d = Decimator(3, prefilter=LowPass(3, 200.0, 8.0))
     cuts = np.sort(rng.choice(len(t), 60, replace=False))
     chunked = [d.push(t[a:b], x[a:b]) for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)])] + [d.flush()]
-    for parts in (one, chunked):
+    for parts in (one, sampled, chunked):
         for name in ("index", "values", "counts"):
             np.testing.assert_allclose(np.concatenate([getattr(p, name) for p in parts]), getattr(whole, name), atol=1e-12)
     assert d.discontinuities == 1 and d.late == 1

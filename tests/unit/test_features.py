@@ -125,3 +125,27 @@ def test_the_daemons_sample_rows_equal_the_numpy_channels_and_forward_axis(gravi
     assert np.all(out[n:] == 7.0)
     with pytest.raises(ValueError, match="must be"):  # a sample of the wrong length: an error, never a read past it
         sample_rows(np.zeros((2, 9)), gravity_direction, out)
+
+
+@pytest.mark.parametrize("gravity_direction", [True, False])
+def test_the_daemons_frame_row_equals_the_numpy_features_and_yaw(gravity_direction):
+    """``frame_row`` (one numba call per frame) against :func:`imu_frame_features` and
+    :func:`sensor_yaw`, on random decimated rows, a zero gravity direction among them
+    (features 0 there, as the numpy path's)."""
+    from gaitcast.models.sensor.features import frame_row, imu_frame_features, sensor_yaw
+
+    rng = np.random.default_rng(5)
+    config = ImuFeatureConfig(gravity_direction=gravity_direction)
+    c = config.sample_channels
+    rows = rng.normal(size=(40, c + 3))
+    if gravity_direction:
+        rows[3, 6:9] = 0.0
+    want_y = imu_frame_features(rows[:, :c], config)
+    want_yaw = sensor_yaw(rows[:, c:])
+    y = np.empty(c)
+    for i, row in enumerate(rows):
+        yaw = frame_row(row, c, gravity_direction, y)
+        np.testing.assert_allclose(y, want_y[i], rtol=0, atol=1e-15)
+        assert yaw == pytest.approx(want_yaw[i], abs=1e-15)
+    if gravity_direction:
+        assert np.all(want_y[3, 6:9] == 0.0)

@@ -640,3 +640,22 @@ def test_blend_starts_only_on_a_jump_and_then_decays():
     assert np.degrees(2 * np.arccos(abs(out[0]))) == pytest.approx(20.0, abs=1e-6)
     assert out[4] == pytest.approx(0.5)
     assert not postprocess.blend(big, out, prev, offset, False, cos15, 0.5, n_rot, out.copy(), np.zeros(8))
+
+
+def test_finish_pose_copies_views_and_clips_the_contacts_as_numpy_does():
+    """``postprocess.finish_pose`` against the numpy it replaces: ``out = source``,
+    the rotations reshaped, the contacts clipped to [0, 1] (NaN kept), and
+    nothing written to the contacts without a contacts column; in place too."""
+    rng = np.random.default_rng(3)
+    n_rot, x_dim, at = 4 * 5, 27, 22
+    source = rng.normal(size=x_dim)
+    source[at], source[at + 1] = 1.7, np.nan
+    out, local, contacts = np.zeros(x_dim), np.zeros((5, 4)), np.full(2, 9.0)
+    postprocess.finish_pose(source, n_rot, at, out, local, contacts)
+    assert np.array_equal(out, source, equal_nan=True)
+    assert np.array_equal(local, source[:n_rot].reshape(-1, 4))
+    assert np.array_equal(contacts, np.clip(source[at : at + 2], 0.0, 1.0), equal_nan=True)
+    contacts[:] = 9.0
+    source[at + 1] = -0.2
+    postprocess.finish_pose(out, n_rot, -1, out, local, contacts)
+    assert np.all(contacts == 9.0) and np.array_equal(local, out[:n_rot].reshape(-1, 4))

@@ -70,6 +70,32 @@ def test_gru_step_and_head_match_their_equations():
     np.testing.assert_allclose(out, w2 @ np.maximum(w1 @ h + b1, 0) + b2, atol=1e-9)
 
 
+def test_network_step_is_the_four_kernels_in_one_call():
+    """``network_step`` (one dispatch a frame) against standardise, two GRU layers
+    and the head called one by one: the same numbers, a dropout's NaN included."""
+    from gaitcast.models.runtime.network import network_step, standardise
+
+    rng = np.random.default_rng(2)
+    d, n_h, w, o = 9, 16, 12, 7
+    f32 = lambda *shape: rng.normal(size=shape).astype(np.float32) * 0.3  # noqa: E731
+    layers = [(f32(3 * n_h, d), f32(3 * n_h, n_h), f32(3 * n_h), f32(3 * n_h)), (f32(3 * n_h, n_h), f32(3 * n_h, n_h), f32(3 * n_h), f32(3 * n_h))]
+    top = (f32(w, n_h), f32(w), f32(o, w), f32(o))
+    mean, std = rng.normal(size=d), rng.uniform(0.5, 2.0, d)
+    h = [np.zeros(n_h), np.zeros(n_h)]
+    hf = [np.zeros(n_h), np.zeros(n_h)]
+    scaled, scaled_f, gi, gh, hidden, out, out_f = np.zeros(d), np.zeros(d), np.zeros(3 * n_h), np.zeros(3 * n_h), np.zeros(w), np.zeros(o), np.zeros(o)
+    for t in range(6):
+        y = rng.normal(size=d)
+        if t == 3:
+            y[2] = np.nan
+        standardise(y, mean, std, scaled)
+        gru_step(scaled, h[0], *layers[0], gi, gh)
+        gru_step(h[0], h[1], *layers[1], gi, gh)
+        head(h[1], *top, hidden, out)
+        network_step(y, mean, std, scaled_f, hf[0], hf[1], *layers[0], *layers[1], *top, gi, gh, hidden, out_f)
+        assert np.array_equal(out_f, out) and np.array_equal(hf[1], h[1])
+
+
 def test_rot6d_to_quat_is_gram_schmidt():
     rng = np.random.default_rng(2)
     six = rng.normal(size=(200, 6))

@@ -2,6 +2,8 @@
 features equal training's, and gaps: short ones filled and flagged, long ones a
 reset on the first frame after the silence."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -26,18 +28,23 @@ def samples(stream, keep=None):
             yield ImuSample(float(t), 0, 1_000 + i, stream.accel[i], stream.gyro[i], stream.quat[i])
 
 
+def keep(out):
+    """An ``emit`` that keeps each frame with a copy of its features (a frame's
+    features and pose are views, valid only while it is being emitted)."""
+    return lambda frame: out.append(dataclasses.replace(frame, features=frame.features.copy()))
+
+
 def run(pipe, source):
-    """Every frame the samples complete (their scalars and features; a frame's
-    pose is valid only while it is being emitted)."""
+    """Every frame the samples complete (their scalars and features)."""
     out = []
     for s in source:
-        pipe.push(s, out.append)
+        pipe.push(s, keep(out))
     return out
 
 
 def flushed(pipe, now_ns):
     out = []
-    pipe.flush(now_ns, out.append)
+    pipe.flush(now_ns, keep(out))
     return out
 
 
