@@ -126,7 +126,7 @@ class Pipeline:
     def warm_up(self) -> None:
         """Compile or load the kernels before the first sample (see Reconstructor.warm_up)."""
         self.reconstructor.warm_up()
-        frame_row(np.zeros(self._c + 3), self._c, self.features.gravity_direction, self._features)
+        frame_row(np.zeros(self._c + 3), self.features.gravity_direction, self._features)
         sample_rows(np.zeros((1, 10)), self.features.gravity_direction, self._rows)
         if self.decimator.prefilter is not None:
             self.decimator.prefilter.warm_up()
@@ -203,7 +203,7 @@ class Pipeline:
         started = time.perf_counter_ns()
         if count:
             y = self._features
-            yaw = frame_row(values, self._c, self.features.gravity_direction, y)
+            yaw = frame_row(values, self.features.gravity_direction, y)
         else:
             flags |= FLAG_NO_SAMPLES
             self.empty_frames += 1

@@ -253,7 +253,7 @@ class HostClockMap:
     def retract(self) -> None:
         """The last observation was corrupt (its timestamp jumped ahead, as the next
         contradicts): keep it out of the envelope. A timestamp corrupted forward
-        gives an offset too small by up to ``max_step``, and a window holding
+        gives an offset too small by up to the timeline's ``max_step``, and a window holding
         ``k`` of them would pull the line down with it."""
         if self._pending is not None:
             self._pending = None

@@ -3,8 +3,10 @@
 Y, the IMU features of frame k: the mean specific force (m/s^2) and angular rate
 (rad/s) of the samples in the frame's bin, in the sensor frame; optionally the
 gravity direction in the sensor frame (heading-free; from the sensor's orientation).
-The daemon calls :func:`imu_sample_channels` on each sample, decimates, then
-:func:`imu_frame_features`; training does the same through :func:`imu_features`.
+Training computes them through :func:`imu_features` (:func:`imu_sample_channels`,
+decimation, :func:`imu_frame_features`); the daemon does the same in numba, a read's
+samples at a time (:func:`sample_rows`) and a frame at a time (:func:`frame_row`),
+tested equal to those.
 
 X, the pose features of frame k (skeleton-specific):
 
@@ -153,7 +155,7 @@ def imu_frame_features(values: np.ndarray, config: ImuFeatureConfig) -> np.ndarr
 
 
 @njit(cache=True)
-def frame_row(values: np.ndarray, c: int, gravity_direction: bool, y: np.ndarray) -> float:
+def frame_row(values: np.ndarray, gravity_direction: bool, y: np.ndarray) -> float:
     """:func:`imu_frame_features` and :func:`sensor_yaw` of one decimated row in one
     call (the daemon's path: a frame's handful of numpy calls cost 50-90 us on a
     core that slept since the last frame).
@@ -161,10 +163,8 @@ def frame_row(values: np.ndarray, c: int, gravity_direction: bool, y: np.ndarray
     Parameters
     ----------
     values : (C + 3,) float64
-        A row of the daemon's decimator: the C sample channels, then the sensor's
-        forward axis in the world.
-    c : int
-        C, the sample channels (9 with the gravity direction, else 6).
+        A row of the daemon's decimator: the C sample channels (9 with the
+        gravity direction, else 6), then the sensor's forward axis in the world.
     gravity_direction : bool
         As :attr:`ImuFeatureConfig.gravity_direction`.
     y : (C,) float64
@@ -175,6 +175,9 @@ def frame_row(values: np.ndarray, c: int, gravity_direction: bool, y: np.ndarray
     float
         The sensor's yaw, radians.
     """
+    c = 9 if gravity_direction else 6
+    if values.shape[0] != c + 3 or y.shape[0] != c:
+        raise ValueError("frame_row: values must be (C + 3,) and y (C,)")
     for k in range(c):
         y[k] = values[k]
     if gravity_direction:

@@ -144,8 +144,10 @@ def test_the_daemons_frame_row_equals_the_numpy_features_and_yaw(gravity_directi
     want_yaw = sensor_yaw(rows[:, c:])
     y = np.empty(c)
     for i, row in enumerate(rows):
-        yaw = frame_row(row, c, gravity_direction, y)
+        yaw = frame_row(row, gravity_direction, y)
         np.testing.assert_allclose(y, want_y[i], rtol=0, atol=1e-15)
         assert yaw == pytest.approx(want_yaw[i], abs=1e-15)
     if gravity_direction:
         assert np.all(want_y[3, 6:9] == 0.0)
+    with pytest.raises(ValueError, match="must be"):  # a row of the other layout: an error, never a write past y
+        frame_row(np.zeros(c + 2), gravity_direction, y)

@@ -655,7 +655,9 @@ def test_finish_pose_copies_views_and_clips_the_contacts_as_numpy_does():
     assert np.array_equal(out, source, equal_nan=True)
     assert np.array_equal(local, source[:n_rot].reshape(-1, 4))
     assert np.array_equal(contacts, np.clip(source[at : at + 2], 0.0, 1.0), equal_nan=True)
+    out[at + 1] = -0.2
+    postprocess.finish_pose(out, n_rot, at, out, local, contacts)  # in place
+    assert np.array_equal(contacts, [1.0, 0.0]) and np.array_equal(local, out[:n_rot].reshape(-1, 4))
     contacts[:] = 9.0
-    source[at + 1] = -0.2
-    postprocess.finish_pose(out, n_rot, -1, out, local, contacts)
-    assert np.all(contacts == 9.0) and np.array_equal(local, out[:n_rot].reshape(-1, 4))
+    postprocess.finish_pose(source, n_rot, -1, out, local, contacts)
+    assert np.all(contacts == 9.0)

@@ -201,8 +201,10 @@ def test_the_learned_estimator_runs_in_the_reconstructor(learned_model, small_mo
 
 def test_a_learned_step_allocates_no_arrays(learned_model, walk_and_run, step_allocation_peak):
     """As the HMM's step (test_runtime): the peak allocated over 100 steps is numba's
-    dispatch of each kernel call (measured 1.35 kB, the same at 32 and 128 units),
-    below the smallest array a mistake could make per step (a layer's gates, 3 kB)."""
+    dispatch of each kernel call (measured 1.35 kB, the same at 32 and 128 units;
+    on the bundled default 1.30 kB, and 1.66 kB since the network's kernels are one
+    dispatch of 22 arrays, network_step), below the smallest array a mistake could
+    make per step (a layer's gates, 3 kB)."""
     peak = step_allocation_peak(Reconstructor(learned_model[0], RuntimeConfig(estimator="learned")), walk_and_run[0].y)
     assert peak < 2048, f"{peak} bytes allocated at the peak of a step"
 
