@@ -35,8 +35,14 @@ frame) and the few states near the belief. So:
   (:class:`gaitcast.models.runtime.reconstructor.SparseLayout`): the start of
   segment ``g`` at index ``g``, then the segments' *interior* states (the others),
   segment after segment, each segment's in its order. The starts are visited
-  every frame, in one pass over ``[0, G)`` per kernel: compact memory, read in
-  order (in the model's order they sit on a different cache line each);
+  every frame, in passes over ``[0, G)``: compact memory, read in order (in the
+  model's order they sit on a different cache line each). Those passes are kept
+  to straight-line code over compact columns, and what only some segments need
+  goes through lists: the segments mass leaves (:func:`predict_sparse`), the
+  states the belief reaches, the heaviest segments (:func:`summarise_sparse`).
+  On the default model (12,096 starts, 64 candidates), each kernel alone and
+  warm, interleaved call by call with the one-pass versions on one frame's
+  state: predict 135 -> 87 us, update 106 -> 86, summarise 71 -> 34 (a slow hour);
 - the interior states are visited through ascending index lists in the caller's
   int64 buffers of length S, their lengths in ``counts`` (:data:`N_ACTIVE`,
   :data:`N_TOUCHED`). The *active* list: those :func:`update_sparse` kept (``z >=
@@ -53,7 +59,9 @@ and best state are the dense ones bit for bit. Only the scaling's sums (in
 :func:`update_sparse` and :func:`reinterpolate_sparse`) run in another order, so
 the filtered mass differs from the dense one by rounding, and the phase
 posterior's where a phase's segments are not contiguous (a trained model's are). The table ``segments``
-(G, 6) int64 has columns :data:`SEG_INTERIOR` ... :data:`SEG_NEXT_GROUP`.
+(G, 6) int64 has columns :data:`SEG_INTERIOR` ... :data:`SEG_NEXT_GROUP`; the
+layout's compact columns (``bounds``, ``segment_of``, ``start_phase``, ...) are what the
+passes over all the starts read.
 
 - :func:`uniform_prediction`, :func:`uniform_mass`: the prior as a prediction and
   as the filtered mass.
@@ -77,6 +85,9 @@ from numba import njit
 SEG_INTERIOR, SEG_LENGTH, SEG_PHASE, SEG_BEHAVIOUR, SEG_OWN_GROUP, SEG_NEXT_GROUP = 0, 1, 2, 3, 4, 5
 # Entries of the sparse step's ``counts`` (2,) int64: the lengths of the active and the touched list.
 N_ACTIVE, N_TOUCHED = 0, 1
+# Rows of the sparse layout's ``start_columns`` (2, G) int32 and ``phase_table`` (3, P) int64.
+START_PHASE, START_GROUP = 0, 1
+PHASE_NEXT, PHASE_BEHAVIOUR, PHASE_SEGMENTS = 0, 1, 2
 
 
 @njit(cache=True)
@@ -348,16 +359,15 @@ def summarise(
         segment_mass[g] = m
         segment_best[g] = best
         phase_posterior[segment_phase[g]] += m
-    _rank_segments(segment_mass, segment_best, segment_phase, phase_posterior, power, top, weights, candidates, phase_only)
+    filled = _rank_segments(segment_mass, segment_phase, phase_posterior, top, phase_only)
+    _weigh_top(segment_mass, segment_best, filled, power, top, weights, candidates)
 
 
 @njit(cache=True)
-def _rank_segments(
-    segment_mass: np.ndarray, segment_best: np.ndarray, segment_phase: np.ndarray, phase_posterior: np.ndarray, power: float,
-    top: np.ndarray, weights: np.ndarray, candidates: np.ndarray, phase_only: bool,
-) -> None:
-    """:func:`summarise`'s choice of the heaviest segments, their weights and
-    candidates, from the segments' mass and best states (arguments as there)."""
+def _rank_segments(segment_mass: np.ndarray, segment_phase: np.ndarray, phase_posterior: np.ndarray, top: np.ndarray, phase_only: bool) -> int:
+    """:func:`summarise`'s choice of the heaviest segments (into ``top``, as
+    :func:`_offer_top` leaves it), from the segments' mass (arguments as
+    there). Returns how many of ``top`` are filled."""
     best_phase = 0
     for p in range(phase_posterior.shape[0]):
         if phase_posterior[p] > phase_posterior[best_phase]:
@@ -368,30 +378,61 @@ def _rank_segments(
         m = segment_mass[g]
         if m > lightest and not (phase_only and segment_phase[g] != best_phase):
             filled, lightest = _offer_top(segment_mass, top, filled, g, m)
-    _weigh_top(segment_mass, segment_best, filled, power, top, weights, candidates)
+    return filled
+
+
+@njit(cache=True)
+def _lighter(segment_mass: np.ndarray, a: int, b: int) -> bool:
+    """Whether segment ``a`` ranks below ``b``: less mass, or as much and a higher index."""
+    return segment_mass[a] < segment_mass[b] or (segment_mass[a] == segment_mass[b] and a > b)
 
 
 @njit(cache=True)
 def _offer_top(segment_mass: np.ndarray, top: np.ndarray, filled: int, g: int, m: float) -> tuple[int, float]:
-    """Put segment ``g`` (mass ``m``, heavier than ``top[K - 1]`` once the K are
-    filled) in its place in ``top`` (heaviest first; ties: the lower index, seen
-    first, first). Returns how many of ``top`` are filled, and the mass a segment
-    must exceed to enter (-1 until the K are filled)."""
+    """Offer segment ``g`` (mass ``m``; offered in ascending order, and once the
+    K are filled only if heavier than the lightest of them) to ``top``, a heap
+    of the heaviest so far with the lightest first (:func:`_weigh_top` sorts
+    it). Returns how many of ``top`` are filled, and the mass a segment must
+    exceed to enter (-1 until the K are filled). A heap: the default model's
+    K = 64 made shifting a sorted list the summary's largest cost."""
     k = top.shape[0]
-    pos = filled if filled < k else k - 1
-    while pos > 0 and segment_mass[top[pos - 1]] < m:
-        top[pos] = top[pos - 1]
-        pos -= 1
-    top[pos] = g
-    filled = filled + 1 if filled < k else k
-    return filled, segment_mass[top[k - 1]] if filled == k else -1.0
+    if filled < k:
+        pos = filled
+        while pos > 0 and _lighter(segment_mass, g, top[(pos - 1) // 2]):
+            top[pos] = top[(pos - 1) // 2]
+            pos = (pos - 1) // 2
+        top[pos] = g
+        filled += 1
+    else:
+        pos = 0
+        while True:
+            child = 2 * pos + 1
+            if child >= k:
+                break
+            if child + 1 < k and _lighter(segment_mass, top[child + 1], top[child]):
+                child += 1
+            if not _lighter(segment_mass, top[child], g):
+                break
+            top[pos] = top[child]
+            pos = child
+        top[pos] = g
+    return filled, segment_mass[top[0]] if filled == k else -1.0
 
 
 @njit(cache=True)
 def _weigh_top(segment_mass: np.ndarray, segment_best: np.ndarray, filled: int, power: float, top: np.ndarray, weights: np.ndarray, candidates: np.ndarray) -> None:
     """The weights (``mass ** power``, summing to one) and candidates of the
-    ``filled`` heaviest segments in ``top``; the unfilled slots repeat the first with weight 0."""
+    ``filled`` heaviest segments in ``top`` (:func:`_offer_top`'s heap, sorted
+    here: heaviest first, ties the lower index first); the unfilled slots repeat
+    the first with weight 0."""
     k = top.shape[0]
+    for j in range(1, filled):
+        g = top[j]
+        pos = j
+        while pos > 0 and _lighter(segment_mass, top[pos - 1], g):
+            top[pos] = top[pos - 1]
+            pos -= 1
+        top[pos] = g
     for j in range(filled, k):
         top[j] = top[0]
     total = 0.0
@@ -699,14 +740,45 @@ def uniform_mass(alpha: np.ndarray, active: np.ndarray, counts: np.ndarray, g_co
 
 
 @njit(cache=True)
+def _largest(x: np.ndarray, n: int) -> float:
+    """``max(0, x[:n].max())``, in four chains (the compiler does not vectorise a max: one chain waits on each compare)."""
+    m0 = m1 = m2 = m3 = 0.0
+    for i in range(0, n - 3, 4):
+        m0 = x[i] if x[i] > m0 else m0
+        m1 = x[i + 1] if x[i + 1] > m1 else m1
+        m2 = x[i + 2] if x[i + 2] > m2 else m2
+        m3 = x[i + 3] if x[i + 3] > m3 else m3
+    for i in range(n - n % 4, n):
+        m0 = x[i] if x[i] > m0 else m0
+    return max(max(m0, m1), max(m2, m3))
+
+
+@njit(cache=True)
+def _smallest(x: np.ndarray, n: int) -> float:
+    """``min(1e300, x[:n].min())``, in four chains (as :func:`_largest`)."""
+    m0 = m1 = m2 = m3 = 1e300
+    for i in range(0, n - 3, 4):
+        m0 = x[i] if x[i] < m0 else m0
+        m1 = x[i + 1] if x[i + 1] < m1 else m1
+        m2 = x[i + 2] if x[i + 2] < m2 else m2
+        m3 = x[i + 3] if x[i + 3] < m3 else m3
+    for i in range(n - n % 4, n):
+        m0 = x[i] if x[i] < m0 else m0
+    return min(min(m0, m1), min(m2, m3))
+
+
+@njit(cache=True)
 def predict_sparse(
     alpha: np.ndarray,
     active: np.ndarray,
     counts: np.ndarray,
+    bounds: np.ndarray,
+    segment_of: np.ndarray,
+    short: np.ndarray,
+    start_columns: np.ndarray,
     segments: np.ndarray,
     split: np.ndarray,
-    phase_next: np.ndarray,
-    per_phase: np.ndarray,
+    phase_table: np.ndarray,
     per_behaviour: np.ndarray,
     per_group: np.ndarray,
     frame_self: float,
@@ -716,11 +788,16 @@ def predict_sparse(
     beam: float,
     pred: np.ndarray,
     touched: np.ndarray,
-    phase_flow: np.ndarray,
-    behaviour_flow: np.ndarray,
-    group_flow: np.ndarray,
+    flows: np.ndarray,
+    lists: np.ndarray,
 ) -> float:
     """:func:`predict` at every start and at the interior states the active ones reach.
+
+    Three passes, so that the one over all the starts is straight-line code: the
+    segments whose last two states hold mass (the short ones, whose start is one
+    of them, and those of the active states there) give the flows between
+    segments; every start then gets its prediction; then the segments with an
+    active state or a start heavy enough to lift its successors are walked.
 
     An interior state is predicted if one of its within-segment sources (itself,
     the one and the two before it) is at least ``light = beam (1 - floor)
@@ -737,9 +814,11 @@ def predict_sparse(
     active : (S,) int64, counts : (2,) int64
         The active list and its length ``counts[N_ACTIVE]``; ``counts[N_TOUCHED]``
         (the last prediction's list, whose states are cleared here) is written.
+    bounds : (G + 1,) int64, segment_of : (S,) int32, short : (n,) int64, start_columns : (2, G) int32, phase_table : (3, P) int64
+        The :class:`gaitcast.models.runtime.reconstructor.SparseLayout`'s.
     segments : (G, 6) int64
         The table of segments (``SEG_*`` columns).
-    split : (G, 4) float64, phase_next, per_phase : (P,), per_behaviour : (B,), per_group : (N,) int64
+    split : (G, 4) float64, per_behaviour : (B,), per_group : (N,) int64
         As in :func:`predict`.
     frame_self, frame_next, frame_skip, floor : float
         As in :func:`predict`.
@@ -751,8 +830,10 @@ def predict_sparse(
         Zero at the interior states off the last touched list; written (sparse order).
     touched : (S,) int64
         Written: the touched list, ascending.
-    phase_flow : (P,), behaviour_flow : (B,), group_flow : (N,) float64
-        Scratch.
+    flows : (2 P + B + N + G,) float64, lists : (2, G) int64
+        Scratch (:meth:`gaitcast.models.runtime.reconstructor.SparseLayout.predict_scratch`;
+        one buffer each, for fewer arguments: numba's dispatch allocates for each
+        array). ``flows``' last ``G`` are zero on entry and left so.
 
     Returns
     -------
@@ -763,70 +844,98 @@ def predict_sparse(
         pred[touched[q]] = 0.0
     g_count = segments.shape[0]
     n_active = counts[N_ACTIVE]
-    heaviest = 0.0
+    heaviest = _largest(alpha, g_count)
     for a in range(n_active):
         if alpha[active[a]] > heaviest:
             heaviest = alpha[active[a]]
+    phase_next, phase_behaviour, per_phase = phase_table[PHASE_NEXT], phase_table[PHASE_BEHAVIOUR], phase_table[PHASE_SEGMENTS]
+    start_phase, start_group = start_columns[START_PHASE], start_columns[START_GROUP]
+    n_p, n_b, n_n = phase_table.shape[1], per_behaviour.shape[0], per_group.shape[0]
+    phase_flow, phase_out = flows[:n_p], flows[n_p : 2 * n_p]  # the flow into each phase, its behaviour's flow out
+    behaviour_flow, group_flow, self_in = flows[2 * n_p : 2 * n_p + n_b], flows[2 * n_p + n_b : 2 * n_p + n_b + n_n], flows[2 * n_p + n_b + n_n :]
+    leaving, spread = lists[0], lists[1]  # the segments mass leaves, the starts heavy enough to lift their successors
     phase_flow[:] = 0.0
     behaviour_flow[:] = 0.0
     group_flow[:] = 0.0
-    # The starts' own terms and the mass leaving each segment from its last two
-    # states, as predict sums them (a zero share is not added: it changes no sum).
-    p = 0
-    for g in range(g_count):
-        length = segments[g, SEG_LENGTH]
+    # The mass leaving each segment from its last two states, in the order of the
+    # segments (as predict sums it; a zero share is not added: it changes no sum).
+    n_leaving = 0
+    n_short = short.shape[0]
+    a = 0
+    b = 0
+    while True:
+        from_active = g_count
+        while a < n_active:
+            k = segment_of[active[a]]
+            if active[a] >= bounds[k + 1] - 2:
+                from_active = k
+                break
+            a += 1
+        from_short = short[b] if b < n_short else g_count
+        g = min(from_active, from_short)
+        if g == g_count:
+            break
+        while a < n_active and segment_of[active[a]] == g:
+            a += 1
+        if from_short == g:
+            b += 1
+        end = bounds[g + 1]  # past the segment's last state
+        length = end - bounds[g] + 1
         m = alpha[g]
-        if m > heaviest:
-            heaviest = m
-        at_last = m if length == 1 else 0.0
-        at_last2 = m if length == 2 else 0.0
-        end = segments[g, SEG_INTERIOR] + length - 1
-        while p < n_active and active[p] < end:
-            i = active[p]
-            p += 1
-            if i == end - 1:
-                at_last = alpha[i]
-            elif i == end - 2:
-                at_last2 = alpha[i]
-        v = frame_self * m
-        leave = (frame_next + frame_skip) * at_last
+        leave = (frame_next + frame_skip) * (m if length == 1 else alpha[end - 1])
         if length >= 2:
-            leave += frame_skip * at_last2
+            leave += frame_skip * (m if length == 2 else alpha[end - 2])
         if leave > 0.0:
             phase_flow[phase_next[segments[g, SEG_PHASE]]] += leave * split[g, 0]
             group_flow[segments[g, SEG_NEXT_GROUP]] += leave * split[g, 1]
-            v += leave * split[g, 2]
+            self_in[g] = leave * split[g, 2]
             behaviour_flow[segments[g, SEG_BEHAVIOUR]] += leave * split[g, 3]
-        pred[g] = v
+            leaving[n_leaving] = g
+            n_leaving += 1
     # Each phase's and group's share per segment (predict's quotients, once each).
-    for ph in range(phase_flow.shape[0]):
-        phase_flow[ph] = phase_flow[ph] / max(per_phase[ph], 1)
     for k in range(group_flow.shape[0]):
         group_flow[k] = group_flow[k] / per_group[k]
     total = 0.0
     for b in range(behaviour_flow.shape[0]):
         behaviour_flow[b] = behaviour_flow[b] / max(g_count - per_behaviour[b], 1)
         total += behaviour_flow[b]
-    keep = 1.0 - floor
+    for ph in range(phase_flow.shape[0]):
+        phase_flow[ph] = phase_flow[ph] / max(per_phase[ph], 1)
+        phase_out[ph] = behaviour_flow[phase_behaviour[ph]]
+    keep = 1.0 - floor  # with no floor, v * 1 + 0: v
     share = floor / g_count
     light = 0.0
     if beam > 0.0:
         light = beam * (frame_self * heaviest * keep) / (frame_self + frame_next + frame_skip) * (1.0 - 1e-9)
-    top = 0.0
+    # Every start: predict's terms, in its order.
+    for g in range(g_count):  # straight-line code (no branch to mispredict: self_in is 0 where no mass leaves)
+        ph = start_phase[g]
+        v = (frame_self * alpha[g] + self_in[g]) + (phase_flow[ph] + group_flow[start_group[g]] + total - phase_out[ph])
+        pred[g] = v * keep + share
+    for q in range(n_leaving):
+        self_in[leaving[q]] = 0.0
+    top = _largest(pred, g_count)
+    n_spread = 0
+    for g in range(g_count):
+        if alpha[g] >= light and alpha[g] > 0.0:
+            spread[n_spread] = g
+            n_spread += 1
+    # The interior states (positions 1 ... length - 1; position t at beg + t - 1)
+    # the heavy sources of a segment reach: its start (position 0), then its
+    # active states; each once (those up to position `done` are).
     n = 0
     p = 0
-    for g in range(g_count):
-        beg = segments[g, SEG_INTERIOR]
-        length = segments[g, SEG_LENGTH]
-        v = pred[g] + (phase_flow[segments[g, SEG_PHASE]] + group_flow[segments[g, SEG_OWN_GROUP]] + total - behaviour_flow[segments[g, SEG_BEHAVIOUR]])
-        if floor > 0.0:
-            v = v * keep + share
-        pred[g] = v
-        if v > top:
-            top = v
-        # The interior states (positions 1 ... length - 1; position t at beg + t - 1)
-        # the heavy sources of this segment reach: the start (position 0), then its
-        # active states; each once (those up to position `done` are).
+    w = 0
+    while True:
+        from_active = segment_of[active[p]] if p < n_active else g_count
+        from_spread = spread[w] if w < n_spread else g_count
+        g = min(from_active, from_spread)
+        if g == g_count:
+            break
+        if from_spread == g:
+            w += 1
+        beg = bounds[g]
+        length = bounds[g + 1] - beg + 1
         done = 0
         i = g
         t = 0
@@ -840,8 +949,7 @@ def predict_sparse(
                     v += frame_next * alpha[j - 1 if u >= 2 else g]
                     if u >= 2:
                         v += frame_skip * alpha[j - 2 if u >= 3 else g]
-                    if floor > 0.0:
-                        v *= keep
+                    v *= keep
                     if v > 0.0:
                         pred[j] = v
                         touched[n] = j
@@ -860,6 +968,19 @@ def predict_sparse(
     return top
 
 
+TILE = 256  # starts whose distances update_sparse sums feature by feature (2 kB of z: in L1)
+
+
+def start_tiles(templates: np.ndarray, width: int = TILE) -> np.ndarray:
+    """The starts' templates (G, D) as :func:`update_sparse` reads them: (T, D,
+    width) float32, tile ``t`` holding starts ``t * width ...``, transposed, the
+    last tile padded with zeros."""
+    g, d = templates.shape
+    tiles = np.zeros((-(-g // width) * width, d), dtype=np.float32)
+    tiles[:g] = templates
+    return np.ascontiguousarray(tiles.reshape(-1, width, d).transpose(0, 2, 1))
+
+
 @njit(cache=True, fastmath=True)
 def update_sparse(
     top: float,
@@ -868,6 +989,8 @@ def update_sparse(
     counts: np.ndarray,
     g_count: int,
     templates: np.ndarray,
+    start_templates: np.ndarray,
+    start_runs: np.ndarray,
     y: np.ndarray,
     inv_sigma: np.ndarray,
     row: np.ndarray,
@@ -891,6 +1014,14 @@ def update_sparse(
         Segments (the starts are the first ``g_count`` states).
     templates : (S, D) float32, row : (S,) int64
         In the sparse order; ``y``, ``inv_sigma``, ``log_det``, ``beam``, ``interior_beam`` as in :func:`update`.
+    start_templates : (T, D, W) float32
+        The starts' templates in tiles of ``W`` starts, each tile transposed
+        (:func:`start_tiles`): their distances are computed a tile at a time,
+        feature by feature (vectorised: 3x faster than state by state on the
+        default model), and a tile is one stretch of memory.
+    start_runs : (R + 1,) int64
+        Where each run of starts with one width row begins, and ``G`` last
+        (:func:`gaitcast.models.runtime.reconstructor.runs_of` of ``row[:G]``).
     z : (S,) float64
         -1 at the interior states off the active list on entry; written as
         :func:`update` writes it (sparse order).
@@ -910,12 +1041,30 @@ def update_sparse(
         alpha[active[a]] = 0.0
         z[active[a]] = -1.0
     cut = beam * top
-    emin = 1e300  # finite sentinels: fastmath assumes no infinities
-    for i in range(g_count):
-        if pred[i] > cut and pred[i] > 0.0:
-            emin = min(emin, keep_state(i, templates, y, inv_sigma, row, log_det, z, alpha))
-        else:
-            z[i] = -1.0
+    d = y.shape[0]
+    width = start_templates.shape[2]
+    for r in range(start_runs.shape[0] - 1):
+        r0 = row[start_runs[r]]
+        begin = start_runs[r]
+        while begin < start_runs[r + 1]:  # the run's pieces in each tile
+            tile = begin // width
+            end = min((tile + 1) * width, start_runs[r + 1])
+            block = z[begin:end]  # 1-D views: with 2-D indexing the loop is not vectorised (8x slower)
+            block[:] = 0.0
+            for k in range(d):
+                yk = y[k]
+                ik = inv_sigma[r0, k]
+                features = start_templates[tile, k, begin - tile * width : end - tile * width]
+                for i in range(end - begin):
+                    v = (yk - features[i]) * ik
+                    block[i] += v * v
+            e0 = 2.0 * log_det[r0]
+            for i in range(begin, end):  # branch-free, so vectorised (the weights' pass zeroes alpha where z < 0)
+                kept_here = (pred[i] > cut) & (pred[i] > 0.0)
+                alpha[i] = z[i] + e0 if kept_here else 1e300  # keep_state's energy; finite sentinels: fastmath assumes no infinities
+                z[i] = z[i] if kept_here else -1.0
+            begin = end
+    emin = _smallest(alpha, g_count)
     kept = 0
     cut_interior = max(beam, interior_beam) * top
     for q in range(counts[N_TOUCHED]):
@@ -977,8 +1126,10 @@ def summarise_sparse(
     alpha: np.ndarray,
     active: np.ndarray,
     counts: np.ndarray,
-    segments: np.ndarray,
+    bounds: np.ndarray,
+    segment_of: np.ndarray,
     segment_phase: np.ndarray,
+    phase_runs: np.ndarray,
     order: np.ndarray,
     segment_mass: np.ndarray,
     segment_best: np.ndarray,
@@ -995,55 +1146,77 @@ def summarise_sparse(
     ----------
     alpha : (S,) float64, active : (S,) int64, counts : (2,) int64
         As :func:`update_sparse` leaves them (sparse order).
-    segments : (G, 6) int64, segment_phase : (G,) int64
+    bounds : (G + 1,) int64, segment_of : (S,) int32, segment_phase : (G,) int
+        The :class:`gaitcast.models.runtime.reconstructor.SparseLayout`'s
+        ``bounds`` and ``segment_of``, each segment's phase.
+    phase_runs : (R + 1,) int64
+        Where each run of segments of one phase begins, and ``G`` last (the
+        :class:`gaitcast.models.runtime.reconstructor.SparseLayout`'s for its phases).
     order : (S,) int64
         The model's state at each index of the sparse order.
     segment_mass : (G,) float64
         Written.
     segment_best : (G,) int64
-        Written: each segment's most probable state, in the sparse order.
-    power, top, weights, phase_posterior, phase_only
+        Written at the chosen segments (``top``): each one's most probable
+        state, in the sparse order.
+    power, weights, phase_posterior, phase_only
         As in :func:`summarise`.
+    top : (K,) int64
+        On entry the last summary's (a hint, any values); written as in :func:`summarise`.
     candidates : (K,) int64
         Written: as in :func:`summarise`, the model's states.
     """
+    g_count = segment_phase.shape[0]
+    # Most segments hold mass at their start only: all starts first, then the
+    # active states added to their segments (in order: summarise's sums).
+    for g in range(g_count):
+        segment_mass[g] = alpha[g]
+    for a in range(counts[N_ACTIVE]):
+        segment_mass[segment_of[active[a]]] += alpha[active[a]]
     phase_posterior[:] = 0.0
-    n = counts[N_ACTIVE]
-    p = 0
-    # A phase's mass summed in a register while its segments run on (a model keeps
-    # them together): adding into phase_posterior[...] each time waits for the
-    # last store. The same sums, in the same order, where a phase's segments are contiguous.
-    phase = segment_phase[0]
-    mass = 0.0
-    # Without phase_only the heaviest are ranked in this pass (_rank_segments' rule, the same result).
-    filled = 0
-    lightest = -1.0
-    for g in range(segments.shape[0]):
-        end = segments[g, SEG_INTERIOR] + segments[g, SEG_LENGTH] - 1
+    for r in range(phase_runs.shape[0] - 1):
+        phase_posterior[segment_phase[phase_runs[r]]] += _sum(segment_mass, phase_runs[r], phase_runs[r + 1])
+    if phase_only:
+        filled = _rank_segments(segment_mass, segment_phase, phase_posterior, top, phase_only)
+    else:
+        # Only segments at least as heavy as the lightest of the last summary's
+        # K are offered, if K of them are (then the K heaviest are among them):
+        # about K offers instead of hundreds.
+        k = top.shape[0]
+        bound = np.inf
+        for j in range(k):
+            bound = min(bound, segment_mass[top[j]]) if 0 <= top[j] < g_count else -1.0
+        heavy = 0
+        for g in range(g_count):
+            heavy += segment_mass[g] >= bound
+        if heavy < k:
+            bound = -1.0
+        filled = 0
+        lightest = -1.0
+        for g in range(g_count):
+            if segment_mass[g] >= bound and segment_mass[g] > lightest:
+                filled, lightest = _offer_top(segment_mass, top, filled, g, segment_mass[g])
+    # The chosen segments' most probable states (summarise's rule: the first of
+    # the heaviest; the interior states off the active list hold no mass).
+    for j in range(filled):
+        g = top[j]
         best = g
-        m = alpha[g]
-        while p < n and active[p] < end:
-            i = active[p]
-            p += 1
-            m += alpha[i]
+        for i in range(bounds[g], bounds[g + 1]):
             if alpha[i] > alpha[best]:
                 best = i
-        segment_mass[g] = m
         segment_best[g] = best
-        if segment_phase[g] != phase:
-            phase_posterior[phase] += mass
-            phase = segment_phase[g]
-            mass = 0.0
-        mass += m
-        if not phase_only and m > lightest:
-            filled, lightest = _offer_top(segment_mass, top, filled, g, m)
-    phase_posterior[phase] += mass
-    if phase_only:  # the most probable phase is known only now
-        _rank_segments(segment_mass, segment_best, segment_phase, phase_posterior, power, top, weights, candidates, phase_only)
-    else:
-        _weigh_top(segment_mass, segment_best, filled, power, top, weights, candidates)
+    _weigh_top(segment_mass, segment_best, filled, power, top, weights, candidates)
     for j in range(candidates.shape[0]):
         candidates[j] = order[candidates[j]]
+
+
+@njit(cache=True, fastmath=True)
+def _sum(x: np.ndarray, begin: int, end: int) -> float:
+    """``x[begin:end].sum()``, vectorised (fastmath: to rounding)."""
+    total = 0.0
+    for i in range(begin, end):
+        total += x[i]
+    return total
 
 
 @njit(cache=True)

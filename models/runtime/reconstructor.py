@@ -194,22 +194,51 @@ class SparseLayout:
         Per segment (columns ``kernels.SEG_*``): where its interior states begin,
         its length, phase, behaviour, (take, phase) group, and the group its
         within-take share goes to.
-    split : (G, 4) float64, phase_next, per_phase : (P,), per_behaviour : (B,), per_group : (N,) int64
+    bounds : (G + 1,) int64
+        Where each segment's interior states begin, and ``S`` last: segment
+        ``g``'s are ``[bounds[g], bounds[g + 1])``.
+    segment_of : (S,) int32
+        The segment of each interior state (-1 at the starts).
+    short : (n,) int64
+        The segments of one or two states, ascending (their start is one of the
+        last two states, from which mass leaves a segment).
+    start_columns : (2, G) int32
+        Each segment's phase and (take, phase) group (rows ``kernels.START_*``):
+        the columns of ``segments`` the pass over all the starts reads, compact.
+    phase_runs : (R + 1,) int64
+        Where each run of segments of one phase begins, and ``G`` last (:func:`runs_of`).
+    split : (G, 4) float64, per_behaviour : (B,), per_group : (N,) int64
         The :class:`gaitcast.models.learning.hmm.ForwardPlan`'s.
+    phase_table : (3, P) int64
+        Per phase (rows ``kernels.PHASE_*``): the next phase, its behaviour, its segments.
     """
 
     order: np.ndarray
     rank: np.ndarray
     segments: np.ndarray
+    bounds: np.ndarray
+    segment_of: np.ndarray
+    short: np.ndarray
+    start_columns: np.ndarray
+    phase_runs: np.ndarray
     split: np.ndarray
-    phase_next: np.ndarray
-    per_phase: np.ndarray
+    phase_table: np.ndarray
     per_behaviour: np.ndarray
     per_group: np.ndarray
 
     def predict_args(self) -> tuple[np.ndarray, ...]:
         """The arrays :func:`gaitcast.models.runtime.kernels.predict_sparse` takes after ``counts``, in its order."""
-        return self.segments, self.split, self.phase_next, self.per_phase, self.per_behaviour, self.per_group
+        return self.bounds, self.segment_of, self.short, self.start_columns, self.segments, self.split, self.phase_table, self.per_behaviour, self.per_group
+
+    def predict_scratch(self) -> tuple[np.ndarray, np.ndarray]:
+        """New scratch buffers for :func:`gaitcast.models.runtime.kernels.predict_sparse` (its last two arguments)."""
+        g = len(self.segments)
+        return np.zeros(2 * self.phase_table.shape[1] + len(self.per_behaviour) + len(self.per_group) + g), np.empty((2, g), dtype=np.int64)
+
+    @property
+    def start_phase(self) -> np.ndarray:
+        """Each segment's phase, (G,) int32 (a view)."""
+        return self.start_columns[kernels.START_PHASE]
 
 
 def sparse_layout(plan: ForwardPlan) -> SparseLayout:
@@ -220,20 +249,39 @@ def sparse_layout(plan: ForwardPlan) -> SparseLayout:
     lengths = _i64(plan.last) - starts + 1
     g, s = len(starts), int(lengths.sum())
     interior = g + np.cumsum(lengths - 1) - (lengths - 1)  # where each segment's interior states begin
-    segment_of = np.repeat(np.arange(g), lengths - 1)
+    segment_of_interior = np.repeat(np.arange(g), lengths - 1)
     order = np.empty(s, dtype=np.int64)
     order[:g] = starts
-    order[g:] = starts[segment_of] + 1 + (np.arange(s - g) - (interior[segment_of] - g))
+    order[g:] = starts[segment_of_interior] + 1 + (np.arange(s - g) - (interior[segment_of_interior] - g))
     rank = np.empty(s, dtype=np.int64)
     rank[order] = np.arange(s)
     segments = np.empty((g, 6), dtype=np.int64)
     segments[:, k.SEG_INTERIOR], segments[:, k.SEG_LENGTH] = interior, lengths
     segments[:, k.SEG_PHASE], segments[:, k.SEG_BEHAVIOUR] = plan.segment_phase, plan.segment_behaviour
     segments[:, k.SEG_OWN_GROUP], segments[:, k.SEG_NEXT_GROUP] = plan.own_group, plan.next_group
+    phase_behaviour = np.zeros(len(plan.per_phase), dtype=np.int64)
+    phase_behaviour[plan.segment_phase] = plan.segment_behaviour
+    if not np.array_equal(phase_behaviour[plan.segment_phase], plan.segment_behaviour):
+        raise ValueError("a phase's segments belong to different behaviours")
+    segment_of = np.full(s, -1, dtype=np.int32)
+    segment_of[g:] = segment_of_interior
+    start_columns = np.empty((2, g), dtype=np.int32)
+    start_columns[k.START_PHASE], start_columns[k.START_GROUP] = plan.segment_phase, plan.own_group
+    phase_table = np.empty((3, len(plan.per_phase)), dtype=np.int64)
+    phase_table[k.PHASE_NEXT], phase_table[k.PHASE_BEHAVIOUR], phase_table[k.PHASE_SEGMENTS] = plan.phase_next, phase_behaviour, plan.per_phase
     return SparseLayout(
-        order=order, rank=rank, segments=segments, split=np.ascontiguousarray(plan.split, dtype=np.float64),
-        phase_next=_i64(plan.phase_next), per_phase=_i64(plan.per_phase), per_behaviour=_i64(plan.per_behaviour), per_group=_i64(plan.per_group),
+        order=order, rank=rank, segments=segments, bounds=np.append(interior, s).astype(np.int64), segment_of=segment_of,
+        short=np.flatnonzero(lengths <= 2).astype(np.int64), start_columns=start_columns, phase_runs=runs_of(plan.segment_phase),
+        split=np.ascontiguousarray(plan.split, dtype=np.float64), phase_table=phase_table, per_behaviour=_i64(plan.per_behaviour), per_group=_i64(plan.per_group),
     )
+
+
+def runs_of(values: np.ndarray) -> np.ndarray:
+    """Where each run of equal consecutive ``values`` (n,) begins, and ``n`` last,
+    (R + 1,) int64 (a trained model's segments of a phase are one run, and so
+    are its starts of one width row)."""
+    change = np.flatnonzero(np.diff(values)) + 1
+    return np.concatenate(([0], change, [len(values)])).astype(np.int64)
 
 
 class HeadingFilter:
@@ -681,9 +729,13 @@ class Reconstructor:
             # last update kept and those the last prediction reached, and their lengths.
             layout = sparse_layout(plan)
             self._sparse_plan = layout.predict_args()
+            self._sparse_scratch = layout.predict_scratch()
+            self._bounds, self._segment_of, self._start_phase, self._phase_runs = layout.bounds, layout.segment_of, layout.start_phase, layout.phase_runs
             self._segments, self._order, self._rank = layout.segments, layout.order, layout.rank
             self._sparse_templates = self._templates[layout.order]
             self._sparse_row = self._state_q[layout.order]
+            self._start_templates = kernels.start_tiles(self._sparse_templates[:g])
+            self._start_runs = runs_of(self._sparse_row[:g])
             if not config.reactive:
                 self._templates = np.empty((0, d), dtype=np.float32)  # model-order templates only for the reactive loop's interpolated model (a slice would keep them)
             self._active = np.zeros(s, dtype=np.int64)
@@ -801,7 +853,7 @@ class Reconstructor:
         if self.estimator == "hmm":
             if self._sparse:
                 kernels.summarise_sparse(
-                    self._alpha, self._active, self._counts, self._segments, self._segment_phase, self._order,
+                    self._alpha, self._active, self._counts, self._bounds, self._segment_of, self._start_phase, self._phase_runs, self._order,
                     self._segment_mass, self._segment_best, cfg.weight_power, self._top, self._weights, self._cand_state, self._phase_posterior,
                     cfg.candidates == "phase",
                 )
@@ -907,11 +959,11 @@ class Reconstructor:
             floor = cfg.floor if cfg.variant == "online" else 0.0
             beam = max(cfg.beam, cfg.interior_beam) if informative else 0.0  # a frame with no data is not pruned: all of its prediction is kept
             top = kernels.predict_sparse(alpha, self._active, counts, *self._sparse_plan, *self._frame_moves, floor, beam,
-                                         pred, self._touched, self._phase_flow, self._behaviour_flow, self._group_flow)
+                                         pred, self._touched, *self._sparse_scratch)
         if not informative:
             kernels.carry_prediction(pred, self._touched, counts, g, alpha, self._z, self._active)
             return 0.0, 0.0, 0.0
-        log_c, emin, zmean = kernels.update_sparse(top, pred, self._touched, counts, g, self._sparse_templates, y, self._inv_sigma,
+        log_c, emin, zmean = kernels.update_sparse(top, pred, self._touched, counts, g, self._sparse_templates, self._start_templates, self._start_runs, y, self._inv_sigma,
                                                    self._sparse_row, self._log_det, cfg.beam, cfg.interior_beam, self._z, alpha, self._active)
         if cfg.reactive and not first:
             log_f, zmean = kernels.reinterpolate_sparse(alpha, self._active, counts, g, self._rank, pred, self._z, y, self._next_state, self._react_mu,

@@ -8,7 +8,7 @@ from gaitcast.models import quat
 from gaitcast.models.learning.hmm import HierarchicalModel, Transitions, forward_plan, forward_step
 from gaitcast.models.motion.skeleton import Skeleton
 from gaitcast.models.runtime import kernels, postprocess
-from gaitcast.models.runtime.reconstructor import sparse_layout
+from gaitcast.models.runtime.reconstructor import runs_of, sparse_layout
 
 SEEDS = [0, 1, 2, 3, 4]
 
@@ -119,6 +119,15 @@ def plan_arrays(model, continuity=0.0):
 def scratch(plan):
     """The predict kernel's scratch buffers for ``plan``."""
     return np.empty(len(plan.per_phase)), np.empty(len(plan.per_behaviour)), np.empty(len(plan.per_group))
+
+
+@pytest.mark.parametrize("n", range(10))
+def test_the_four_chain_extremes_equal_numpy(n):
+    """:func:`kernels._largest` and :func:`kernels._smallest` over the first n of
+    a longer array (every tail length after the chains of four)."""
+    x = np.random.default_rng(n).random(12) * 10 - 2
+    assert kernels._largest(x, n) == max(0.0, x[:n].max(initial=0.0))
+    assert kernels._smallest(x, n) == min(1e300, x[:n].min(initial=1e300))
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -282,8 +291,7 @@ class SparseState:
         self.alpha, self.pred, self.z = np.zeros(s), np.zeros(s), np.full(s, -1.0)
         self.active, self.touched = np.zeros(s, np.int64), np.zeros(s, np.int64)
         self.counts = np.zeros(2, np.int64)
-        p, b, n = len(layout.per_phase), len(layout.per_behaviour), len(layout.per_group)
-        self.flows = np.empty(p), np.empty(b), np.empty(n)
+        self.scratch = layout.predict_scratch()
         self.top = 0.0
 
     def filtered(self, alpha: np.ndarray) -> None:
@@ -305,13 +313,14 @@ class SparseState:
     def predict(self, model, floor: float, beam: float) -> float:
         t = model.transitions
         self.top = kernels.predict_sparse(self.alpha, self.active, self.counts, *self.layout.predict_args(), t.frame_self, t.frame_next, t.frame_skip,
-                                          floor, beam, self.pred, self.touched, *self.flows)
+                                          floor, beam, self.pred, self.touched, *self.scratch)
         return self.top
 
     def update(self, templates, y, inv_sigma, row, log_det, beam, interior_beam=0.0) -> tuple[float, float, float]:
         """:func:`kernels.update_sparse` with model-order ``templates`` (S, D) and ``row`` (S,)."""
-        order = self.layout.order
-        return kernels.update_sparse(self.top, self.pred, self.touched, self.counts, self.g, np.ascontiguousarray(templates[order]), y, inv_sigma,
+        order, g = self.layout.order, self.g
+        return kernels.update_sparse(self.top, self.pred, self.touched, self.counts, g, np.ascontiguousarray(templates[order]),
+                                     kernels.start_tiles(templates[order[:g]], 4), runs_of(row[order[:g]]), y, inv_sigma,
                                      np.ascontiguousarray(row[order]), log_det, beam, interior_beam, self.z, self.alpha, self.active)
 
     def listed(self, which: str) -> np.ndarray:
@@ -473,13 +482,40 @@ def test_the_sparse_summarise_equals_the_numpy_reference(seed, power, phase_only
     sp = SparseState(sparse_layout(forward_plan(model)))
     sp.filtered(alpha)
     mass, best, top, w, cand, post = np.empty(g), np.empty(g, np.int64), np.empty(k, np.int64), np.empty(k), np.empty(k, np.int64), np.empty(p)
-    kernels.summarise_sparse(sp.alpha, sp.active, sp.counts, sp.layout.segments, segment_phase, sp.layout.order,
+    kernels.summarise_sparse(sp.alpha, sp.active, sp.counts, sp.layout.bounds, sp.layout.segment_of, segment_phase, runs_of(segment_phase), sp.layout.order,
                              mass, best, power, top, w, cand, post, phase_only)
-    ref = summarise_reference(alpha, a["segment_start"], a["segment_length"], segment_phase, k, p, power, phase_only)
-    n = len(ref[2])
-    for got, want in zip((mass, sp.layout.order[best], top[:n], w[:n], cand[:n], post), ref):
-        np.testing.assert_allclose(got, want, rtol=1e-12, err_msg=f"seed {seed}")
+    ref_mass, ref_best, ref_top, ref_w, ref_cand, ref_post = summarise_reference(alpha, a["segment_start"], a["segment_length"], segment_phase, k, p, power, phase_only)
+    n = len(ref_top)
+    for got, want in zip((mass, sp.layout.order[best[ref_top]], top[:n], w[:n], cand[:n], post), (ref_mass, ref_best[ref_top], ref_top, ref_w, ref_cand, ref_post)):
+        np.testing.assert_allclose(got, want, rtol=1e-12, err_msg=f"seed {seed}")  # best: written at the chosen segments
     assert np.all(w[n:] == 0.0)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("case", ["k3", "k-above-g", "ties"])
+def test_the_sparse_summarise_takes_the_last_top_as_a_hint_only(seed, case):
+    """``top`` on entry (the last summary's, so the scan can skip light segments)
+    never changes the result: not a stale one, a wrong one or garbage."""
+    model = random_model(seed)
+    a = model.arrays
+    rng = np.random.default_rng(950 + seed)
+    alpha, k = summary_case(model, rng, case, "some")
+    g, p = len(a["segment_start"]), len(a["phase_next"])
+    sp = SparseState(sparse_layout(forward_plan(model)))
+    sp.filtered(alpha)
+    phases = a["segment_phase"].astype(np.int64)
+
+    def summary(hint: np.ndarray) -> tuple[np.ndarray, ...]:
+        mass, best, top, w, cand, post = np.empty(g), np.zeros(g, np.int64), hint.copy(), np.empty(k), np.empty(k, np.int64), np.empty(p)
+        kernels.summarise_sparse(sp.alpha, sp.active, sp.counts, sp.layout.bounds, sp.layout.segment_of, phases, runs_of(phases), sp.layout.order,
+                                 mass, best, 1.0, top, w, cand, post, False)
+        return top, w, cand
+
+    first = summary(np.full(k, -1))
+    heaviest = np.resize(np.argsort(-alpha[sp.layout.order[:g]], kind="stable"), k)  # by start mass alone: some wrong
+    for hint in (first[0], rng.integers(0, g, size=k), np.full(k, g + 7), heaviest, np.zeros(k, np.int64)):
+        for got, want in zip(summary(hint), first):
+            np.testing.assert_array_equal(got, want, err_msg=f"seed {seed}, hint {hint}")
 
 
 @pytest.mark.parametrize("seed", SEEDS)

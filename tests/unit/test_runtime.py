@@ -183,8 +183,8 @@ def test_a_walk_to_run_change_mid_stride_is_followed_within_half_a_second(name, 
 def test_a_step_allocates_no_arrays(default_model, walk_and_run, config, step_allocation_peak):
     """The peak of everything allocated during 100 steps, above what was live
     before: a Pose object and a few floats each step, and numba's dispatch of
-    each kernel call (about 64 bytes per argument: measured 1.8 kB online, 2.0
-    kB for the window variant), no array buffers (the smallest per-step one a
+    each kernel call (about 50-80 bytes per array argument: measured in a plain
+    process 1.5 kB online, 1.6 kB for the window variant), no array buffers (the smallest per-step one a
     mistake could copy, the K candidates' IMU features, is 2.3 kB; their poses 26 kB)."""
     peak = step_allocation_peak(Reconstructor(default_model, config), walk_and_run[0].y)
     assert peak < 2048, f"{peak} bytes allocated at the peak of a step"
