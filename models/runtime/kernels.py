@@ -37,12 +37,14 @@ frame) and the few states near the belief. So:
   segment after segment, each segment's in its order. The starts are visited
   every frame, in passes over ``[0, G)``: compact memory, read in order (in the
   model's order they sit on a different cache line each). Those passes are kept
-  to straight-line code over compact columns, and what only some segments need
-  goes through lists: the segments mass leaves (:func:`predict_sparse`), the
-  states the belief reaches, the heaviest segments (:func:`summarise_sparse`).
-  On the default model (12,096 starts, 64 candidates), each kernel alone and
-  warm, interleaved call by call with the one-pass versions on one frame's
-  state: predict 135 -> 87 us, update 106 -> 86, summarise 71 -> 34 (a slow hour);
+  to straight-line code over compact columns (``start_columns``, ``alpha``,
+  ``pred``, the tiled templates), and what only some segments need goes
+  through lists: the segments mass leaves and the states the belief reaches
+  (:func:`predict_sparse`, by ``bounds`` and ``segment_of``), the heaviest
+  segments (:func:`summarise_sparse`). On the default model (12,096 starts, 64
+  candidates) that took the instructions of a call (callgrind, one frame's
+  state) from 1.46 to 0.96 million for the prediction, 1.56 to 1.26 for the
+  update and 0.56 to 0.24 for the summary, against one branchy pass a kernel;
 - the interior states are visited through ascending index lists in the caller's
   int64 buffers of length S, their lengths in ``counts`` (:data:`N_ACTIVE`,
   :data:`N_TOUCHED`). The *active* list: those :func:`update_sparse` kept (``z >=
@@ -52,16 +54,17 @@ frame) and the few states near the belief. So:
   to lift them above the interior states' cut (``max(beam, interior_beam)`` times
   the largest prediction; the starts' is ``beam``'s).
 
-The kernels sweep the segments in order together with the listed states, which
+The kernels take the segments in order together with the listed states, which
 come segment after segment too, and compute each value as the dense kernels do,
 in their order: from the same filtered mass, the prediction and a segment's mass
-and best state are the dense ones bit for bit. Only the scaling's sums (in
-:func:`update_sparse` and :func:`reinterpolate_sparse`) run in another order, so
-the filtered mass differs from the dense one by rounding, and the phase
-posterior's where a phase's segments are not contiguous (a trained model's are). The table ``segments``
-(G, 6) int64 has columns :data:`SEG_INTERIOR` ... :data:`SEG_NEXT_GROUP`; the
-layout's compact columns (``bounds``, ``segment_of``, ``start_phase``, ...) are what the
-passes over all the starts read.
+and best state are the dense ones bit for bit. The scaling's sums (in
+:func:`update_sparse` and :func:`reinterpolate_sparse`) and the phase
+posterior's (a vectorised sum over each run of a phase's segments) run in
+another order, so the filtered mass and the phase posterior differ from the
+dense ones by rounding (a most probable phase can differ only where two phases
+tie to the last bit). The table ``segments`` (G, 6) int64 has columns
+:data:`SEG_INTERIOR` ... :data:`SEG_NEXT_GROUP`; the kernels read it only at the
+segments mass leaves.
 
 - :func:`uniform_prediction`, :func:`uniform_mass`: the prior as a prediction and
   as the filtered mass.
@@ -393,8 +396,10 @@ def _offer_top(segment_mass: np.ndarray, top: np.ndarray, filled: int, g: int, m
     K are filled only if heavier than the lightest of them) to ``top``, a heap
     of the heaviest so far with the lightest first (:func:`_weigh_top` sorts
     it). Returns how many of ``top`` are filled, and the mass a segment must
-    exceed to enter (-1 until the K are filled). A heap: the default model's
-    K = 64 made shifting a sorted list the summary's largest cost."""
+    exceed to enter (-1 until the K are filled). A heap: with no hint to cut
+    the offers (the first frame, ``phase_only``, the dense summary) the default
+    model's K = 64 made shifting a sorted list the summary's largest cost
+    (615 offers a frame: 52 -> 32 us alone)."""
     k = top.shape[0]
     if filled < k:
         pos = filled
@@ -793,11 +798,12 @@ def predict_sparse(
 ) -> float:
     """:func:`predict` at every start and at the interior states the active ones reach.
 
-    Three passes, so that the one over all the starts is straight-line code: the
-    segments whose last two states hold mass (the short ones, whose start is one
-    of them, and those of the active states there) give the flows between
-    segments; every start then gets its prediction; then the segments with an
-    active state or a start heavy enough to lift its successors are walked.
+    In steps, so that the passes over all the starts are straight-line code: the
+    largest filtered mass; the segments whose last two states hold mass (a list:
+    the short ones, whose start is one of them, and those of the active states
+    there) give the flows between segments; every start gets its prediction
+    (then the largest, and the starts heavy enough to lift their successors);
+    then the segments with such a start or an active state are walked.
 
     An interior state is predicted if one of its within-segment sources (itself,
     the one and the two before it) is at least ``light = beam (1 - floor)
@@ -1013,7 +1019,8 @@ def update_sparse(
     g_count : int
         Segments (the starts are the first ``g_count`` states).
     templates : (S, D) float32, row : (S,) int64
-        In the sparse order; ``y``, ``inv_sigma``, ``log_det``, ``beam``, ``interior_beam`` as in :func:`update`.
+        In the sparse order (of ``templates`` the interior states' rows are
+        read); ``y``, ``inv_sigma``, ``log_det``, ``beam``, ``interior_beam`` as in :func:`update`.
     start_templates : (T, D, W) float32
         The starts' templates in tiles of ``W`` starts, each tile transposed
         (:func:`start_tiles`): their distances are computed a tile at a time,
@@ -1185,7 +1192,10 @@ def summarise_sparse(
         k = top.shape[0]
         bound = np.inf
         for j in range(k):
-            bound = min(bound, segment_mass[top[j]]) if 0 <= top[j] < g_count else -1.0
+            if not 0 <= top[j] < g_count:
+                bound = -1.0
+                break
+            bound = min(bound, segment_mass[top[j]])
         heavy = 0
         for g in range(g_count):
             heavy += segment_mass[g] >= bound

@@ -1,6 +1,8 @@
 """The numba kernels against their numpy references, on random models (seeded;
 the seed is in each test's id, so a failure names it)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -355,6 +357,46 @@ def test_the_sparse_layout_puts_the_starts_first_and_keeps_each_segment_in_order
         first, n, beg = a["segment_start"][k], a["segment_length"][k], seg[k, kernels.SEG_INTERIOR]
         np.testing.assert_array_equal(layout.order[beg : beg + n - 1], np.arange(first + 1, first + n))
     assert np.all(np.diff(seg[:, kernels.SEG_INTERIOR]) == seg[:-1, kernels.SEG_LENGTH] - 1)
+    # The compact columns the passes over the starts and the lists read.
+    np.testing.assert_array_equal(layout.bounds, np.append(seg[:, kernels.SEG_INTERIOR], s))
+    interior = np.arange(g, s)
+    assert np.all(layout.segment_of[:g] == -1)
+    assert np.all((layout.bounds[layout.segment_of[interior]] <= interior) & (interior < layout.bounds[layout.segment_of[interior] + 1]))
+    np.testing.assert_array_equal(layout.short, np.flatnonzero(a["segment_length"] <= 2))
+    np.testing.assert_array_equal(layout.start_columns[kernels.START_PHASE], a["segment_phase"])
+    np.testing.assert_array_equal(layout.start_columns[kernels.START_GROUP], seg[:, kernels.SEG_OWN_GROUP])
+    np.testing.assert_array_equal(layout.phase_table[kernels.PHASE_NEXT], a["phase_next"])
+    np.testing.assert_array_equal(layout.phase_table[kernels.PHASE_BEHAVIOUR], a["phase_behaviour"])
+    np.testing.assert_array_equal(layout.phase_table[kernels.PHASE_SEGMENTS], np.bincount(a["segment_phase"], minlength=len(a["phase_next"])))
+    runs = layout.phase_runs
+    assert runs[0] == 0 and runs[-1] == g and all(len(set(a["segment_phase"][b:e])) == 1 for b, e in zip(runs[:-1], runs[1:]))
+
+
+def test_the_sparse_layout_refuses_a_phase_of_two_behaviours():
+    plan = forward_plan(random_model(0))
+    behaviour = plan.segment_behaviour.copy()
+    behaviour[np.flatnonzero(plan.segment_phase == plan.segment_phase[0])[0]] += 1
+    with pytest.raises(ValueError, match="different behaviours"):
+        sparse_layout(dataclasses.replace(plan, segment_behaviour=behaviour))
+
+
+def test_the_top_k_heap_ranks_as_a_stable_sort():
+    """:func:`kernels._offer_top` and :func:`kernels._weigh_top` over 500
+    segments with many ties and K = 64 (the default's; sifts several levels
+    deep), offered as the summaries offer them: the heaviest first, ties the lower index."""
+    rng = np.random.default_rng(5)
+    for trial in range(20):
+        mass = rng.integers(0, 40, size=500).astype(np.float64) / 40.0  # ties
+        k = 64
+        top, filled, lightest = np.zeros(k, np.int64), 0, -1.0
+        for g in range(len(mass)):
+            if mass[g] > lightest:
+                filled, lightest = kernels._offer_top(mass, top, filled, g, mass[g])
+        weights, cand = np.empty(k), np.empty(k, np.int64)
+        kernels._weigh_top(mass, np.arange(len(mass)), filled, 1.0, top, weights, cand)
+        want = np.argsort(-mass, kind="stable")[:k]
+        np.testing.assert_array_equal(top, want, err_msg=f"trial {trial}")
+        np.testing.assert_allclose(weights, mass[want] / mass[want].sum(), rtol=1e-12)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -379,6 +421,8 @@ def test_the_sparse_predict_equals_the_dense_kernel_and_the_numpy_step(seed, flo
     dense = np.empty(s)
     kernels.predict(alpha, *arrays, t.frame_self, t.frame_next, t.frame_skip, floor, dense, *scratch(plan))
     sp = SparseState(sparse_layout(plan))
+    sp.filtered(sparse_mass(rng, s, "everywhere"))
+    sp.predict(model, floor, beam)  # a frame before, on the same scratch (which must be left clean)
     sp.filtered(alpha)
     sp.pred[:] = rng.random(s) * (np.arange(s) < sp.g)  # the kernel overwrites the starts and clears its last touched list
     top = sp.predict(model, floor, beam)
