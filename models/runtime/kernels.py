@@ -1188,7 +1188,8 @@ def summarise_sparse(
     else:
         # Only segments at least as heavy as the lightest of the last summary's
         # K are offered, if K of them are (then the K heaviest are among them):
-        # about K offers instead of hundreds.
+        # over a walk on the default model 211 offers a frame at the median
+        # instead of 484 (the last K's lightest is often light by now).
         k = top.shape[0]
         bound = np.inf
         for j in range(k):
