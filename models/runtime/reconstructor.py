@@ -716,9 +716,6 @@ class Reconstructor:
         self._alpha = np.full(s, 1.0 / s)
         self._pred = np.zeros(s)
         self._z = np.full(s, -1.0)
-        self._phase_flow = np.empty(p)
-        self._behaviour_flow = np.empty(len(plan.per_behaviour))
-        self._group_flow = np.zeros(len(plan.per_group))
         self._segment_mass = np.empty(g)
         self._segment_best = np.empty(g, dtype=np.int64)
         self._sparse = config.forward == "sparse"
@@ -744,6 +741,9 @@ class Reconstructor:
         else:
             self._is_start = np.zeros(s, dtype=np.bool_)
             self._is_start[self._segment_start] = True
+            self._phase_flow = np.empty(p)  # kernels.predict's scratch (the sparse step's is in predict_scratch)
+            self._behaviour_flow = np.empty(len(plan.per_behaviour))
+            self._group_flow = np.zeros(len(plan.per_group))
         self._weights = np.empty(self.k)
         self._cand_state = np.empty(self.k, dtype=np.int64)
         self._cand_q = np.empty(self.k, dtype=np.int64)

@@ -273,6 +273,10 @@ class Decimator:
             one = self._push_one(float(t[0]), x[0])
             if one is not None:
                 return one
+        return self._push_general(t, x)
+
+    def _push_general(self, t: np.ndarray, x: np.ndarray) -> Frames:
+        """:meth:`push`'s path for several samples or a discontinuity (``origin`` set)."""
         previous = np.concatenate(([t[0] if self._last_t is None else self._last_t], t[:-1]))
         step = t - previous
         jumps = np.flatnonzero((step > self.max_gap) | (step < -1.0 / self.rate))
@@ -290,11 +294,10 @@ class Decimator:
         """:meth:`push` of one sample, ``t`` seconds and ``x`` (channels,): the
         daemon's case, without the general path's array work unless the sample
         starts the stream or follows a discontinuity (the same frames)."""
-        if self.origin is not None:
-            one = self._push_one(t, x)
-            if one is not None:
-                return one
-        return self.push(np.array([t]), x)
+        if self.origin is None:
+            return self.push(np.array([t]), x)
+        one = self._push_one(t, x)
+        return one if one is not None else self._push_general(np.array([t]), np.asarray(x, dtype=np.float64).reshape(1, self.channels))
 
     def _push_one(self, t: float, x: np.ndarray) -> Frames | None:
         """The daemon's case, one sample, without the array work of the general
