@@ -1,6 +1,6 @@
 """Benchmark: one reconstruction step back to back, and as the daemon runs it (a frame every 33 ms).
 
-    python benchmarks/bench_cold_step.py [--estimator auto] [--frames 150] [--json]
+    python benchmarks/bench_cold_step.py [--estimator auto] [--members 0] [--frames 150] [--json]
 
 `gaitcast bench` steps back to back, so every step finds the caches as the last
 one left them; the daemon steps once a frame and sleeps in between, and on this
@@ -31,12 +31,13 @@ WARM = 5
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--estimator", default="auto", help="auto (the model's default), hmm or learned")
+    p.add_argument("--members", type=int, default=0, help="the learned estimator's ensemble members run (0: all the model holds)")
     p.add_argument("--frames", type=int, default=150)
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     model = HierarchicalModel.load(resolve_model("default"))
     y = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig()).y
-    rec = Reconstructor(model, RuntimeConfig(estimator=args.estimator))
+    rec = Reconstructor(model, RuntimeConfig(estimator=args.estimator, members=args.members))
     rec.warm_up()
     sweep = np.zeros(8_000_000)
 

@@ -1,6 +1,6 @@
 """Crowd rig on one machine: N emulators, N daemons, one broker, one client.
 
-    python benchmarks/crowd.py [--daemons 16] [--seconds 60] [--json]
+    python benchmarks/crowd.py [--daemons 16] [--seconds 60] [--rate 200] [--members 0] [--json]
 
 Every process is real: each emulator replays the bundled walk on its own pty at
 200 Hz, each daemon (bundled model) reads one, the broker connects to all daemons,
@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import tempfile
 import time
 
 import numpy as np
@@ -57,8 +58,12 @@ def main() -> None:
     p.add_argument("--daemons", type=int, default=16)
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--rate", type=float, default=200.0, help="the sensors' native rate, Hz (default 200)")
+    p.add_argument("--members", type=int, default=0, help="[runtime] members of every daemon: the learned estimator's ensemble members run (default 0: all the model holds)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
+    config = tempfile.NamedTemporaryFile("w", suffix=".toml", prefix="crowd-", delete=False)
+    with config:
+        config.write(f"[runtime]\nmembers = {args.members}\n")
     children: list[Child] = []
     daemons: list[Child] = []
     try:
@@ -68,7 +73,7 @@ def main() -> None:
             emu = Child("emulate", ["--bvh", "sample:walk", "--rate", f"{args.rate:g}", "--seed", str(i)])
             children.append(emu)
             d = Child("run", ["--serial-url", emu.line, "--bind", "tcp://127.0.0.1:*",
-                              "--control", "", "--rate", f"{args.rate:g}", "--subject", f"ped{i:02d}"])
+                              "--control", "", "--rate", f"{args.rate:g}", "--subject", f"ped{i:02d}", "--config", config.name])
             children.append(d)
             daemons.append(d)
             endpoints.append(d.address)
@@ -93,6 +98,7 @@ def main() -> None:
     finally:
         for c in reversed(children):
             c.stop()
+        os.unlink(config.name)
     subjects = {}
     jitter: dict[str, list[np.ndarray]] = {"capture": [], "sample": []}
     for subject, got in sorted(frames.items()):
@@ -104,7 +110,7 @@ def main() -> None:
                              "missed": int(seq[-1] - seq[0] + 1 - len(seq))}
     j = {name: np.abs(np.concatenate(parts)) if parts else np.zeros(1) for name, parts in jitter.items()}
     report = {
-        "daemons": args.daemons, "seconds": args.seconds, "native_rate_hz": args.rate, "start_up_s": round(started_s, 1),
+        "daemons": args.daemons, "seconds": args.seconds, "native_rate_hz": args.rate, "members": args.members, "start_up_s": round(started_s, 1),
         "subjects_received": len(subjects), "missed_total": sum(s["missed"] for s in subjects.values()), "missed_by_client": missed_by_client,
         "rate_hz_min": min((s["rate_hz"] for s in subjects.values()), default=0.0),
         "rate_hz_max": max((s["rate_hz"] for s in subjects.values()), default=0.0),

@@ -8,8 +8,12 @@ the people of folds 3-4 and scored on fold 5's, with the learned estimator train
 once per variant (``--variants``: a JSON list of ``NetworkConfig`` overrides, e.g.
 ``'[{}, {"steps": 4000}]'``; the HMM is trained once). Folds 1-2, the ones the
 README reports, are never touched. One JSON line per variant: the learned
-estimator's metrics overall and by behaviour, and the HMM's MPJPE. About 15
-minutes for the first variant on this 2-core machine, 5-10 for each further one.
+estimator's metrics overall and by behaviour, and the HMM's MPJPE. On this
+2-core machine about 5 minutes to prepare the takes and train the HMM, then 3 to
+4 minutes a network (a variant of the default's three members: three networks).
+The spread from the random start alone is large: on 2026-12-25 single networks of
+seeds 0, 1 and 2 scored 7.63, 7.38 and 7.24 cm, so compare variants over seeds
+(``{"members": 1, "seed": 1}``) before believing a few tenths.
 """
 
 from __future__ import annotations

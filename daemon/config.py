@@ -368,6 +368,7 @@ def check_resources(config: DaemonConfig, where: str = "config") -> None:
     from gaitcast.errors import ModelError
     from gaitcast.models.learning.hmm import HierarchicalModel
     from gaitcast.models.motion.samples import resolve_model
+    from gaitcast.models.runtime.network import members_of
     from gaitcast.models.runtime.reconstructor import resolve_estimator
     from gaitcast.models.sensor.features import ImuFeatureConfig
 
@@ -378,9 +379,13 @@ def check_resources(config: DaemonConfig, where: str = "config") -> None:
         mistakes.append(f"model.path: {e}")
     else:
         try:
-            resolve_estimator(model, config.runtime.estimator)
+            estimator = resolve_estimator(model, config.runtime.estimator)
         except ModelError as e:
             mistakes.append(f"runtime.estimator: {config.runtime.estimator!r} with the model {config.model.path}: {e}")
+        else:
+            held = members_of(model.arrays)
+            if estimator == "learned" and config.runtime.members > held:
+                mistakes.append(f"runtime.members: {config.runtime.members} with the model {config.model.path}, whose learned estimator has {held}")
         try:
             ImuFeatureConfig.of_meta(model.meta).prefilter(3, config.sensor.rate_hz)
         except ValueError as e:

@@ -71,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--blend", type=float, default=RuntimeConfig.blend_half_life, metavar="S", help="velocity-based blending half-life, seconds (0: off, the default)")
     p.add_argument("--estimator", choices=ESTIMATORS, default="auto", help="the estimator scored as the model: the HMM, the learned one, or auto (the learned one if the model has it; default). Every estimator the model has is scored beside it; with --cross-validate, 'hmm' trains no network")
     p.add_argument("--network-steps", type=int, default=NetworkConfig.steps, metavar="N", help="with --cross-validate: optimiser steps of each fold's learned estimator (default %(default)s)")
+    p.add_argument("--network-members", type=int, default=NetworkConfig.members, metavar="N", help="with --cross-validate: networks trained, an ensemble whose outputs the run time averages (default %(default)s; each costs a network's training time and run-time CPU)")
     p.add_argument("--compare", action="append", default=[], metavar="NAME:KEY=VALUE[,KEY=VALUE]", help="also score these runtime settings on the same frames (repeatable), e.g. 'reactive:estimator=hmm,reactive=true'; keys are the daemon's [runtime] keys")
     p.add_argument("--no-baselines", action="store_true", help="skip the baselines (they need the model's training takes)")
     p.add_argument("--train-dir", action="append", default=[], help="where the model's training takes are (repeatable; default: the evaluated files' directories)")
@@ -189,7 +190,7 @@ def _cross_validate(args: argparse.Namespace, runtime: RuntimeConfig) -> int:
         except re.error as e:
             raise ConfigError(f"--group-pattern {args.group_pattern!r}: not a regular expression ({e})") from None
     config = _eval_config(args, runtime)
-    network = network_config(args.network_steps) if args.estimator != "hmm" else None
+    network = network_config(args.network_steps, args.network_members) if args.estimator != "hmm" else None
     train_config = TrainConfig(segment_frames=args.segment_frames, network=network, sensor=args.sensor)
     report = cross_validate(expand_bvh(args.bvh), args.cross_validate, args.folds, train_config, config,
                             pattern=args.group_pattern, show_progress=sys.stderr.isatty(), only_folds=args.only_folds,

@@ -47,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--corpus-weight", action="append", default=[], metavar="NAME=W", help="a corpus' share of the budget (repeatable; corpora not named weigh 1): bandai-namco-2, cmu, other")
     p.add_argument("--learned", action="store_true", help="train the learned estimator too, into the same file (needs gaitcast[train]: JAX and optax)")
     p.add_argument("--network-steps", type=int, default=NetworkConfig.steps, metavar="N", help="with --learned: optimiser steps (default %(default)s)")
+    p.add_argument("--network-members", type=int, default=NetworkConfig.members, metavar="N", help="with --learned: networks trained, an ensemble whose outputs the run time averages (default %(default)s; each costs a network's training time and run-time CPU)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     return p
 
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"--corpus-weight {item!r}: NAME=WEIGHT with NAME one of {', '.join(CORPORA)} and the weight at least 0 (0 leaves the corpus out)")
     if not 0.0 <= args.anti_alias < TrainConfig.native_rate / 2:
         raise ConfigError(f"--anti-alias {args.anti_alias}: 0 (none) or a cutoff below {TrainConfig.native_rate / 2:g} Hz (half the virtual sensor's rate)")
-    network = network_config(args.network_steps) if args.learned else None
+    network = network_config(args.network_steps, args.network_members) if args.learned else None
     paths = expand_bvh(args.bvh)
     features = replace(TrainConfig.features, anti_alias_hz=args.anti_alias)
     segmentation = replace(TrainConfig.segmentation, contacts=replace(TrainConfig.segmentation.contacts, floor_window=args.floor_window))

@@ -34,7 +34,7 @@ from gaitcast.models import quat
 from gaitcast.models.learning.segmentation import PHASES
 from gaitcast.models.motion import canonical
 from gaitcast.models.progress import progress
-from gaitcast.models.runtime.network import HEAD, LAYERS, PREFIX, WEIGHTS, Network, OutputLayout
+from gaitcast.models.runtime.network import HEAD, LAYERS, PREFIX, WEIGHTS, Network, OutputLayout, member_prefix
 from gaitcast.models.runtime.reconstructor import PoseColumns
 
 
@@ -64,6 +64,15 @@ class NetworkConfig:
         drawn per window. Motion-capture solvers disagree on the shank's axial
         rotation (Bandai's runs opposite to CMU's); off by default (not measured
         on a protocol yet).
+    members : int
+        Networks trained (an ensemble whose outputs the run time averages), each
+        from its own random start and draw of windows (``seed``, ``seed + 1``, ...).
+    balance : float
+        How training windows are drawn: each window start weighs ``n ** -balance``,
+        ``n`` the number of window starts whose middle frame is segmented as the
+        same behaviour as its own (walk, run, turn-left, ..., the frames in no
+        segment as one more class). 0: uniformly over the frames; 1: every
+        behaviour as often.
     """
 
     hidden: int = 128
@@ -77,6 +86,8 @@ class NetworkConfig:
     gyro_bias: float = 0.02
     accel_scale: float = 0.02
     axial_sign: bool = False
+    balance: float = 0.0
+    members: int = 3
     w_position: float = 1.0
     w_velocity: float = 2.0
     w_rotation: float = 0.02
@@ -99,13 +110,16 @@ def require_jax():
     return jax, optax
 
 
-def network_config(steps: int) -> NetworkConfig:
-    """The training settings a command asks for with ``--network-steps``, once JAX
-    is known to be there (before hours of work, not after them)."""
+def network_config(steps: int, members: int = NetworkConfig.members) -> NetworkConfig:
+    """The training settings a command asks for with ``--network-steps`` and
+    ``--network-members``, once JAX is known to be there (before hours of work,
+    not after them)."""
     require_jax()
     if steps < 1:
         raise ConfigError(f"--network-steps {steps}: at least 1")
-    return NetworkConfig(steps=steps)
+    if members < 1:
+        raise ConfigError(f"--network-members {members}: at least 1")
+    return NetworkConfig(steps=steps, members=members)
 
 
 @dataclass
@@ -256,8 +270,6 @@ def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), s
     layout = OutputLayout(joints, len(model.meta["phases"]))
     y_mean, y_std = data.y.mean(axis=0), data.y.std(axis=0) + 1e-6
     out_mean, out_std = data.root.mean(axis=0), data.root.std(axis=0) + 1e-6
-    rng = np.random.default_rng(config.seed)
-    params = jax.tree_util.tree_map(jnp.asarray, init_params(rng, data.y.shape[1], layout.size, config))
     forward, to_matrix, fk = build_functions(jax, layout)
     t_len, n_phase = config.window, layout.phases
 
@@ -288,7 +300,6 @@ def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), s
 
     schedule = optax.warmup_cosine_decay_schedule(0.0, config.learning_rate, min(200, config.steps // 10 + 1), config.steps, config.learning_rate * 0.02)
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(schedule))
-    opt_state = opt.init(params)
 
     @jax.jit
     def train_step(params, opt_state, batch):
@@ -296,8 +307,10 @@ def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), s
         updates, opt_state = opt.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss, parts
 
-    def make_batch():
-        starts = rng.choice(data.starts, config.batch)
+    draw = window_weights(data, model.meta["phases"], config.window, config.balance)
+
+    def make_batch(rng):
+        starts = rng.choice(data.starts, config.batch, p=draw)
         idx = np.minimum(starts[None, :] + np.arange(t_len)[:, None], len(data.y) - 1)  # (T, B)
         y = (augment(data.y[idx], rng, config) - y_mean) / y_std
         root = (data.root[idx] - out_mean) / out_std
@@ -306,32 +319,78 @@ def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), s
         return (y.astype(np.float32), data.rot[idx], data.pos[idx], root.astype(np.float32), data.sensor_yaw[idx], data.contacts[idx],
                 data.phase[idx], data.offsets[data.take[starts]], live)
 
-    history = []
-    for step in progress(range(config.steps), desc="training the network", unit="step", enabled=show_progress):
-        params, opt_state, loss, parts = train_step(params, opt_state, make_batch())
+    # Each member from its own random start and its own draw of windows (seed,
+    # seed + 1, ...): the first is the network a single-member training makes.
+    histories, members = [], []
+    desc = "training the network" if config.members == 1 else f"training {config.members} networks"
+    for i in progress(range(config.members * config.steps), desc=desc, unit="step", enabled=show_progress):
+        m, step = divmod(i, config.steps)
+        if step == 0:
+            rng = np.random.default_rng(config.seed + m)
+            params = jax.tree_util.tree_map(jnp.asarray, init_params(rng, data.y.shape[1], layout.size, config))
+            opt_state = opt.init(params)
+            histories.append([])
+        params, opt_state, loss, parts = train_step(params, opt_state, make_batch(rng))
         if step % 100 == 0 or step == config.steps - 1:
-            history.append({"step": step, "loss": float(loss), **{k: float(v) for k, v in parts.items()}})
-    p = jax.tree_util.tree_map(np.asarray, params)
-    arrays = {f"{PREFIX}{layer}_{w}": p[layer][w] for layer in LAYERS for w in WEIGHTS}
-    arrays.update({PREFIX + name: p["head"][name.split("_")[1]] for name in HEAD})
+            histories[-1].append({"step": step, "loss": float(loss), **{k: float(v) for k, v in parts.items()}})
+        if step == config.steps - 1:
+            members.append(jax.tree_util.tree_map(np.asarray, params))
+    # The weights are stored in float16 (the run time computes in float32 and
+    # float64): three members then fit the bundled file's 16 MB. Rounding the
+    # default's single network so left its poses on its 72 validation takes as
+    # they were (5.936 cm, jerk 113.7, both ways).
+    arrays = {}
+    for m, p in enumerate(members):
+        arrays.update({f"{member_prefix(m)}{layer}_{w}": np.asarray(p[layer][w], dtype=np.float16) for layer in LAYERS for w in WEIGHTS})
+        arrays.update({member_prefix(m) + name: np.asarray(p["head"][name.split("_")[1]], dtype=np.float16) for name in HEAD})
     arrays.update({f"{PREFIX}y_mean": y_mean, f"{PREFIX}y_std": y_std, f"{PREFIX}out_mean": out_mean, f"{PREFIX}out_std": out_std})
-    arrays = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in arrays.items()}
+    arrays = {k: np.ascontiguousarray(v, dtype=v.dtype if v.dtype == np.float16 else np.float32) for k, v in arrays.items()}
     inputs, phases = data.y.shape[1], len(model.meta["phases"])
-    arrays.update(novelty_arrays(Network(arrays, inputs, joints, phases), takes, calibration or takes))
+    arrays.update(novelty_arrays(Network(arrays, inputs, joints, phases, members=1), takes, calibration or takes))  # the first member's states: what the familiarity reads
     summary = {"config": asdict(config), "frames": int(len(data.y)), "seconds": round(time.perf_counter() - started, 1),
-               "first": history[0], "last": history[-1], "novelty_calibration_takes": len(calibration or takes),
+               "first": histories[0][0], "last": histories[0][-1], "last_per_member": [h[-1] for h in histories], "novelty_calibration_takes": len(calibration or takes),
                "novelty_calibrated_on": "validation takes" if calibration else "training takes (no validation takes)"}
     return arrays, summary
 
 
+def window_weights(data: Sequences, phases: list, window: int, balance: float) -> np.ndarray | None:
+    """The probability of drawing each of ``data.starts`` (see
+    :attr:`NetworkConfig.balance`), or None for uniform (``balance`` 0).
+
+    Parameters
+    ----------
+    data : Sequences
+    phases : list of (behaviour, phase)
+        The model's phases (``data.phase`` indexes them).
+    window : int
+        Frames per window.
+    balance : float
+        The exponent.
+
+    Returns
+    -------
+    (n,) float64 or None
+        Sums to one.
+    """
+    if balance == 0.0:
+        return None
+    names = sorted({b for b, _ in phases})
+    of_phase = np.array([names.index(b) for b, _ in phases] + [len(names)])  # the last: in no segment (phase -1)
+    middle = np.minimum(data.starts + window // 2, data.end[data.starts] - 1)
+    label = of_phase[data.phase[middle]]
+    counts = np.bincount(label, minlength=len(names) + 1).astype(np.float64)
+    w = counts[label] ** -balance
+    return w / w.sum()
+
+
 def hidden_states(net: Network, y: np.ndarray) -> np.ndarray:
-    """The network's top-layer state after each frame of a take ``y`` (F, D), from
-    a zero state: (F, H). Leaves ``net`` in the take's last state."""
+    """The network's top-layer state (its first member's) after each frame of a
+    take ``y`` (F, D), from a zero state: (F, H). Leaves ``net`` in the take's last state."""
     net.reset()
     out = np.empty((len(y), net.hidden))
     for t in range(len(y)):
         net.step(y[t])
-        out[t] = net.state[-1]
+        out[t] = net.top_state
     return out
 
 

@@ -20,6 +20,14 @@ The head is ``W_2 relu(W_1 [h_1] + b_1) + b_2``. The output's layout is
 :class:`OutputLayout`. Each step writes into buffers allocated once; nothing is
 allocated per frame.
 
+A model file may carry several such networks, trained alike from different random
+starts (an **ensemble**: ``net_*`` the first, ``net1_*``, ``net2_*``, ... the
+others' weights; the standardisation and the familiarity's statistics are the
+first's). Their raw outputs are averaged before they become a pose: on people
+never seen (the selection split's), three gave 7.08 cm where each alone gave 7.24
+to 7.63, with the jerk of the motion itself (129 m/s^3 against 172 to 177 alone;
+``benchmarks/selection_split.py``, the README's "How good").
+
 The confidence is the head's own estimate of how near the pose is, times a
 **familiarity** when the model file carries the statistics of the top layer's
 state on known motion (``net_novelty_*``, from training): the squared Mahalanobis
@@ -97,9 +105,27 @@ class OutputLayout:
         return self.phase + self.phases
 
 
+def member_prefix(m: int) -> str:
+    """The prefix of ensemble member ``m``'s weights: ``net_`` for the first, ``net1_``, ``net2_``, ... for the others."""
+    return PREFIX if m == 0 else f"net{m}_"
+
+
+def member_names(m: int) -> list[str]:
+    """The model-file arrays of member ``m``'s weights (the GRU layers and the head)."""
+    return [f"{member_prefix(m)}{layer}_{w}" for layer in LAYERS for w in WEIGHTS] + [member_prefix(m) + n for n in HEAD]
+
+
 def array_names() -> list[str]:
-    """The model-file arrays a network consists of."""
-    return [f"{PREFIX}{layer}_{w}" for layer in LAYERS for w in WEIGHTS] + [PREFIX + n for n in HEAD + NORMS]
+    """The model-file arrays a network consists of (its first member and the standardisation)."""
+    return member_names(0) + [PREFIX + n for n in NORMS]
+
+
+def members_of(arrays: dict) -> int:
+    """How many ensemble members a model file's arrays hold (0: no network)."""
+    m = 0
+    while f"{member_prefix(m)}head_w2" in arrays:
+        m += 1
+    return m
 
 
 def has_network(arrays: dict) -> bool:
@@ -132,6 +158,14 @@ def check_network(arrays: dict, inputs: int, joints: int, phases: int) -> None:
             raise ModelError(f"the learned estimator's {name} is {a[name].shape}, expected {shape}")
         if not np.all(np.isfinite(a[name])):
             raise ModelError(f"the learned estimator's {name} holds non-finite values")
+    for m in range(1, members_of(arrays)):
+        for first, name in zip(member_names(0), member_names(m)):
+            if name not in arrays:
+                raise ModelError(f"the learned estimator's member {m} is incomplete: missing {name}")
+            if arrays[name].shape != arrays[first].shape:
+                raise ModelError(f"the learned estimator's {name} is {arrays[name].shape}, expected {arrays[first].shape} (as {first})")
+            if not np.all(np.isfinite(arrays[name])):
+                raise ModelError(f"the learned estimator's {name} holds non-finite values")
     if np.any(a["y_std"] <= 0) or np.any(a["out_std"] <= 0):
         raise ModelError("the learned estimator's spreads must be positive")
     present = [n for n in NOVELTY if PREFIX + n in arrays]
@@ -198,18 +232,30 @@ def head(h: np.ndarray, w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.n
 
 @njit(cache=True)
 def network_step(
-    y: np.ndarray, y_mean: np.ndarray, y_std: np.ndarray, y_scaled: np.ndarray, h0: np.ndarray, h1: np.ndarray,
+    y: np.ndarray, y_mean: np.ndarray, y_std: np.ndarray, y_scaled: np.ndarray, state: np.ndarray,
     w_i0: np.ndarray, w_h0: np.ndarray, b_i0: np.ndarray, b_h0: np.ndarray, w_i1: np.ndarray, w_h1: np.ndarray, b_i1: np.ndarray, b_h1: np.ndarray,
-    w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, gi: np.ndarray, gh: np.ndarray, hidden: np.ndarray, out: np.ndarray,
+    w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, gi: np.ndarray, gh: np.ndarray, hidden: np.ndarray, outs: np.ndarray, out: np.ndarray,
 ) -> None:
-    """:func:`standardise`, the two :func:`gru_step` layers and the :func:`head` in
-    one call (one dispatch a frame, not four: on a core that slept since the last
-    frame each call costs several microseconds). Arguments as theirs: ``y`` (D,)
-    into ``y_scaled``; the states ``h0``, ``h1`` (H,) in place; ``out`` (O,) written."""
+    """:func:`standardise`, then for each of ``M`` ensemble members the two
+    :func:`gru_step` layers and the :func:`head`, and the members' mean output, in
+    one call (one dispatch a frame: on a core that slept since the last frame each
+    call costs several microseconds).
+
+    Arguments as theirs, each weight with a leading member axis (``w_i0`` (M, 3H,
+    D), ...): ``y`` (D,) into ``y_scaled``; ``state`` (M, 2, H) each member's two
+    layers' states, in place; ``outs`` (M, O) each member's output and ``out`` (O,)
+    their mean, written."""
     standardise(y, y_mean, y_std, y_scaled)
-    gru_step(y_scaled, h0, w_i0, w_h0, b_i0, b_h0, gi, gh)
-    gru_step(h0, h1, w_i1, w_h1, b_i1, b_h1, gi, gh)
-    head(h1, w1, b1, w2, b2, hidden, out)
+    members = state.shape[0]
+    for m in range(members):
+        gru_step(y_scaled, state[m, 0], w_i0[m], w_h0[m], b_i0[m], b_h0[m], gi, gh)
+        gru_step(state[m, 0], state[m, 1], w_i1[m], w_h1[m], b_i1[m], b_h1[m], gi, gh)
+        head(state[m, 1], w1[m], b1[m], w2[m], b2[m], hidden, outs[m])
+    for i in range(out.shape[0]):
+        acc = 0.0
+        for m in range(members):
+            acc += outs[m, i]
+        out[i] = acc / members
 
 
 @njit(cache=True)
@@ -262,30 +308,39 @@ class Network:
         The model's IMU features, canonical joints and phases (checked against the weights).
     novelty : bool
         Scale the confidence by the familiarity (if the arrays carry its statistics).
+    members : int
+        Ensemble members run: the first so many (0: all the arrays hold).
     """
 
-    def __init__(self, arrays: dict, inputs: int, joints: int, phases: int, *, novelty: bool = True) -> None:
+    def __init__(self, arrays: dict, inputs: int, joints: int, phases: int, *, novelty: bool = True, members: int = 0) -> None:
         check_network(arrays, inputs, joints, phases)
-        f32 = lambda name: np.ascontiguousarray(arrays[PREFIX + name], dtype=np.float32)  # noqa: E731
-        self.layers = [tuple(f32(f"{layer}_{w}") for w in WEIGHTS) for layer in LAYERS]
-        self.head = tuple(f32(n) for n in HEAD)
+        self.members = members_of(arrays) if members == 0 else members
+        """Ensemble members run."""
+        if not 1 <= self.members <= members_of(arrays):
+            raise ModelError(f"{members} ensemble members asked for; the model file holds {members_of(arrays)}")
+        stack = lambda name: np.ascontiguousarray(np.stack([arrays[member_prefix(m) + name] for m in range(self.members)]), dtype=np.float32)  # noqa: E731
+        self.layers = [tuple(stack(f"{layer}_{w}") for w in WEIGHTS) for layer in LAYERS]
+        self.head = tuple(stack(n) for n in HEAD)
         self.y_mean = np.asarray(arrays[f"{PREFIX}y_mean"], dtype=np.float64)
         self.y_std = np.asarray(arrays[f"{PREFIX}y_std"], dtype=np.float64)
         self.out_mean = np.asarray(arrays[f"{PREFIX}out_mean"], dtype=np.float64)
         self.out_std = np.asarray(arrays[f"{PREFIX}out_std"], dtype=np.float64)
         self.layout = OutputLayout(joints, phases)
-        hidden = self.layers[0][1].shape[1]
+        hidden = self.layers[0][1].shape[2]
         self.hidden = hidden
         # Buffers (allocated once).
-        self.state = np.zeros((len(LAYERS), hidden))
-        self._h0, self._h1 = self.state[0], self.state[1]  # views made once, not per step
+        self.state = np.zeros((self.members, len(LAYERS), hidden))
+        """Each member's layers' states, (M, 2, H)."""
+        self.top_state = self.state[0, -1]
+        """The first member's top-layer state (H,), a view: what the familiarity measures."""
         self._y = np.zeros(inputs)
         self._gi = np.zeros(3 * hidden)
         self._gh = np.zeros(3 * hidden)
-        self._head = np.zeros(self.head[0].shape[0])
+        self._head = np.zeros(self.head[0].shape[1])
         self._quats = np.zeros((joints, 4))
+        self._outs = np.zeros((self.members, self.layout.size))
         self.out = np.zeros(self.layout.size)
-        """The last step's raw output (:class:`OutputLayout`), root columns standardised."""
+        """The last step's raw output (:class:`OutputLayout`; the members' mean), root columns standardised."""
         self.novelty = novelty and PREFIX + NOVELTY[0] in arrays
         """Whether :meth:`pose`'s confidence includes the familiarity."""
         if self.novelty:
@@ -299,7 +354,7 @@ class Network:
     def step(self, y: np.ndarray) -> np.ndarray:
         """Advance by one 30 Hz frame of IMU features ``y`` (D,); non-finite
         values (a dropout) enter as the training mean. Returns :attr:`out`."""
-        network_step(y, self.y_mean, self.y_std, self._y, self._h0, self._h1, *self.layers[0], *self.layers[1], *self.head, self._gi, self._gh, self._head, self.out)
+        network_step(y, self.y_mean, self.y_std, self._y, self.state, *self.layers[0], *self.layers[1], *self.head, self._gi, self._gh, self._head, self._outs, self.out)
         return self.out
 
     def pose(self, reference: np.ndarray, x: np.ndarray, root: int, contacts: int, sensor_yaw: int, phase_posterior: np.ndarray) -> float:
@@ -310,7 +365,7 @@ class Network:
         confidence = pose_features(self.out, lay.joints, lay.root, lay.contacts, lay.sensor_yaw, lay.confidence, lay.phase,
                                    self.out_mean, self.out_std, reference, self._quats, x, root, contacts, sensor_yaw, phase_posterior)
         if self.novelty:
-            confidence *= familiarity(self._h1, self._nov_mean, self._nov_whiten, self._nov_levels, FAMILIAR_SHARE, self._nov_scratch)
+            confidence *= familiarity(self.top_state, self._nov_mean, self._nov_whiten, self._nov_levels, FAMILIAR_SHARE, self._nov_scratch)
         return confidence
 
 

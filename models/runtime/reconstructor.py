@@ -494,6 +494,10 @@ class RuntimeConfig:
         The learned estimator's confidence also falls when its state is unlike
         those of known motion (:func:`gaitcast.models.runtime.network.familiarity`;
         model files that carry the statistics).
+    members : int
+        The learned estimator's ensemble members run, the first so many (0: all
+        the model file holds). Each costs about a network step of CPU (see "How
+        fast"); fewer is less accurate ("How good").
 
     """
 
@@ -521,6 +525,7 @@ class RuntimeConfig:
     estimator: str = "auto"
     forward: str = "sparse"
     novelty: bool = True
+    members: int = 0
 
     def __post_init__(self) -> None:
         if self.forward not in FORWARDS:
@@ -537,6 +542,8 @@ class RuntimeConfig:
             raise ValueError("window must be >= 1, floor, beam and interior_beam in [0, 1)")
         if self.k < 0:
             raise ValueError("k must be >= 0 (0: the model's own choice)")
+        if self.members < 0:
+            raise ValueError("members must be >= 0 (0: all the model file holds)")
         if self.regression_joints not in REGRESSION_JOINTS:
             raise ValueError(f"regression_joints {self.regression_joints!r}: one of {', '.join(REGRESSION_JOINTS)}")
         if not 0.0 <= self.phase_widths <= 1.0:
@@ -679,7 +686,7 @@ class Reconstructor:
         if self.estimator == "hmm":
             self._init_forward_pass(model, config, d, x_dim)
         else:
-            self._net = Network(a, d, self.num_joints, p, novelty=config.novelty)
+            self._net = Network(a, d, self.num_joints, p, novelty=config.novelty, members=config.members)
             self._reference = np.ascontiguousarray(a["rotation_reference"], dtype=np.float64)
         self.reset()
 

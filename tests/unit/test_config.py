@@ -162,6 +162,20 @@ def test_check_resources_refuses_the_learned_estimator_of_a_model_without_one():
         check_resources(load_config(None, {"runtime.estimator": "learned", "model.path": "bandai-nc"}))
 
 
+def test_check_resources_refuses_more_ensemble_members_than_the_model_holds():
+    from gaitcast.models.learning.hmm import HierarchicalModel
+    from gaitcast.models.motion.samples import resolve_model
+    from gaitcast.models.runtime.network import members_of
+
+    held = members_of(HierarchicalModel.load(resolve_model("default")).arrays)
+    check_resources(load_config(None, {"runtime.members": held}))
+    with pytest.raises(ConfigError, match=rf"^config: runtime\.members: {held + 1} with the model default, whose learned estimator has {held}$"):
+        check_resources(load_config(None, {"runtime.members": held + 1}))
+    check_resources(load_config(None, {"runtime.members": held + 1, "runtime.estimator": "hmm"}))  # the HMM runs no network
+    with pytest.raises(ConfigError, match="members must be >= 0"):
+        load_config(None, {"runtime.members": -1})
+
+
 def test_check_resources_refuses_a_sensor_rate_the_models_anti_alias_filter_cannot_run_at():
     check_resources(load_config(None, {"sensor.rate_hz": 17.0}))  # the default's 8 Hz low-pass needs more than 16 Hz
     with pytest.raises(ConfigError, match=r"^config: sensor\.rate_hz 10: the model default's anti-alias filter: an anti-alias cutoff of 8 Hz needs a sample rate above 16 Hz, got 10$"):

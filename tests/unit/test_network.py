@@ -11,10 +11,10 @@ import pytest
 from gaitcast.errors import ModelError
 from gaitcast.models import quat
 from gaitcast.models.learning.hmm import HierarchicalModel
-from gaitcast.models.learning.network_training import NetworkConfig, augment, build_functions, init_params, novelty_arrays, train_network
+from gaitcast.models.learning.network_training import NetworkConfig, Sequences, augment, build_functions, init_params, novelty_arrays, train_network, window_weights
 from gaitcast.models.learning.training import TrainConfig, prepare_takes
 from gaitcast.models.motion.samples import resolve_bvh
-from gaitcast.models.runtime.network import LAYERS, Network, OutputLayout, familiarity, gru_step, head, rot6d_to_quat
+from gaitcast.models.runtime.network import LAYERS, Network, OutputLayout, familiarity, gru_step, head, member_prefix, members_of, rot6d_to_quat
 from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig, available_estimators
 
 
@@ -38,13 +38,15 @@ def rot6d_reference(six: np.ndarray) -> np.ndarray:
     return np.stack((x, y, np.cross(x, y)), axis=-1)
 
 
-def random_arrays(rng, inputs: int, joints: int, phases: int, config: NetworkConfig) -> dict:
-    """A network's model-file arrays with random weights (as training would lay them out)."""
+def random_arrays(rng, inputs: int, joints: int, phases: int, config: NetworkConfig, members: int = 1) -> dict:
+    """A network's model-file arrays with random weights (as training would lay them out), ``members`` of them."""
     layout = OutputLayout(joints, phases)
-    p = init_params(rng, inputs, layout.size, config)
-    p["head"]["w2"] = p["head"]["w2"] * 10  # outputs of order one
-    arrays = {f"net_{layer}_{w}": p[layer][w] for layer in LAYERS for w in ("w_i", "w_h", "b_i", "b_h")}
-    arrays.update({f"net_head_{k}": p["head"][k] for k in ("w1", "b1", "w2", "b2")})
+    arrays = {}
+    for m in range(members):
+        p = init_params(rng, inputs, layout.size, config)
+        p["head"]["w2"] = p["head"]["w2"] * 10  # outputs of order one
+        arrays.update({f"{member_prefix(m)}{layer}_{w}": p[layer][w] for layer in LAYERS for w in ("w_i", "w_h", "b_i", "b_h")})
+        arrays.update({f"{member_prefix(m)}head_{k}": p["head"][k] for k in ("w1", "b1", "w2", "b2")})
     arrays.update({"net_y_mean": rng.normal(size=inputs).astype(np.float32), "net_y_std": rng.uniform(0.5, 2, inputs).astype(np.float32),
                    "net_out_mean": rng.normal(size=5).astype(np.float32), "net_out_std": rng.uniform(0.5, 2, 5).astype(np.float32)})
     return arrays
@@ -72,28 +74,33 @@ def test_gru_step_and_head_match_their_equations():
 
 def test_network_step_is_the_four_kernels_in_one_call():
     """``network_step`` (one dispatch a frame) against standardise, two GRU layers
-    and the head called one by one: the same numbers, a dropout's NaN included."""
+    and the head called one by one for each of two ensemble members, and their
+    mean: the same numbers, a dropout's NaN included."""
     from gaitcast.models.runtime.network import network_step, standardise
 
     rng = np.random.default_rng(2)
-    d, n_h, w, o = 9, 16, 12, 7
-    f32 = lambda *shape: rng.normal(size=shape).astype(np.float32) * 0.3  # noqa: E731
+    d, n_h, w, o, members = 9, 16, 12, 7, 2
+    f32 = lambda *shape: rng.normal(size=(members,) + shape).astype(np.float32) * 0.3  # noqa: E731
     layers = [(f32(3 * n_h, d), f32(3 * n_h, n_h), f32(3 * n_h), f32(3 * n_h)), (f32(3 * n_h, n_h), f32(3 * n_h, n_h), f32(3 * n_h), f32(3 * n_h))]
     top = (f32(w, n_h), f32(w), f32(o, w), f32(o))
     mean, std = rng.normal(size=d), rng.uniform(0.5, 2.0, d)
-    h = [np.zeros(n_h), np.zeros(n_h)]
-    hf = [np.zeros(n_h), np.zeros(n_h)]
-    scaled, scaled_f, gi, gh, hidden, out, out_f = np.zeros(d), np.zeros(d), np.zeros(3 * n_h), np.zeros(3 * n_h), np.zeros(w), np.zeros(o), np.zeros(o)
+    h = np.zeros((members, 2, n_h))
+    state = np.zeros((members, 2, n_h))
+    scaled, scaled_f, gi, gh, hidden = np.zeros(d), np.zeros(d), np.zeros(3 * n_h), np.zeros(3 * n_h), np.zeros(w)
+    out, outs_f, out_f = np.zeros((members, o)), np.zeros((members, o)), np.zeros(o)
     for t in range(6):
         y = rng.normal(size=d)
         if t == 3:
             y[2] = np.nan
         standardise(y, mean, std, scaled)
-        gru_step(scaled, h[0], *layers[0], gi, gh)
-        gru_step(h[0], h[1], *layers[1], gi, gh)
-        head(h[1], *top, hidden, out)
-        network_step(y, mean, std, scaled_f, hf[0], hf[1], *layers[0], *layers[1], *top, gi, gh, hidden, out_f)
-        assert np.array_equal(out_f, out) and np.array_equal(hf[1], h[1])
+        for m in range(members):
+            gru_step(scaled, h[m, 0], *(a[m] for a in layers[0]), gi, gh)
+            gru_step(h[m, 0], h[m, 1], *(a[m] for a in layers[1]), gi, gh)
+            head(h[m, 1], *(a[m] for a in top), hidden, out[m])
+        network_step(y, mean, std, scaled_f, state, *layers[0], *layers[1], *top, gi, gh, hidden, outs_f, out_f)
+        assert np.array_equal(outs_f, out) and np.array_equal(state, h)
+        np.testing.assert_allclose(out_f, out.mean(axis=0), rtol=0, atol=1e-15)
+    assert not np.allclose(out[0], out[1])  # two members that differ: the mean is a mean
 
 
 def test_rot6d_to_quat_is_gram_schmidt():
@@ -112,22 +119,41 @@ def test_rot6d_to_quat_is_gram_schmidt():
 
 def test_numba_network_equals_jax_forward_to_1e5():
     """The run-time network (numba, one frame at a time) against the training
-    framework's forward pass over the whole sequence (JAX, float32)."""
+    framework's forward pass over the whole sequence (JAX, float32): one network,
+    and an ensemble of three against the mean of JAX's three outputs."""
     jax = pytest.importorskip("jax", reason="the train extra (JAX) is part of the test extra: pip install -e '.[test]'")
     rng = np.random.default_rng(3)
     joints, phases, inputs = 21, 30, 9
-    arrays = random_arrays(rng, inputs, joints, phases, NetworkConfig(hidden=32, head=48))
-    net = Network(arrays, inputs, joints, phases)
-    y = rng.normal(size=(60, inputs)) * arrays["net_y_std"] + arrays["net_y_mean"]
-    ours = np.stack([net.step(frame).copy() for frame in y])
+    arrays = random_arrays(rng, inputs, joints, phases, NetworkConfig(hidden=32, head=48), members=3)
     forward, _, _ = build_functions(jax, OutputLayout(joints, phases))
-    params = {layer: {w: arrays[f"net_{layer}_{w}"] for w in ("w_i", "w_h", "b_i", "b_h")} for layer in LAYERS}
-    params["head"] = {k: arrays[f"net_head_{k}"] for k in ("w1", "b1", "w2", "b2")}
+    y = rng.normal(size=(60, inputs)) * arrays["net_y_std"] + arrays["net_y_mean"]
     ys = ((y - arrays["net_y_mean"]) / arrays["net_y_std"]).astype(np.float32)[:, None]
-    theirs = np.asarray(forward(params, ys))[:, 0]
-    assert np.abs(ours - theirs).max() < 1e-5
-    net.reset()
-    np.testing.assert_allclose(net.step(y[0]), ours[0], atol=1e-12)  # reset: the same start again
+    theirs = []
+    for m in range(3):
+        params = {layer: {w: arrays[f"{member_prefix(m)}{layer}_{w}"] for w in ("w_i", "w_h", "b_i", "b_h")} for layer in LAYERS}
+        params["head"] = {k: arrays[f"{member_prefix(m)}head_{k}"] for k in ("w1", "b1", "w2", "b2")}
+        theirs.append(np.asarray(forward(params, ys))[:, 0])
+    for members, want in ((1, theirs[0]), (3, np.mean(theirs, axis=0))):
+        net = Network(arrays, inputs, joints, phases, members=0 if members == 3 else 1)
+        assert net.members == members
+        ours = np.stack([net.step(frame).copy() for frame in y])
+        assert np.abs(ours - want).max() < 1e-5
+        net.reset()
+        np.testing.assert_allclose(net.step(y[0]), ours[0], atol=1e-12)  # reset: the same start again
+    assert np.abs(theirs[0] - theirs[1]).max() > 0.1  # the members differ
+
+
+def test_an_ensemble_member_that_does_not_fit_is_refused():
+    rng = np.random.default_rng(4)
+    arrays = random_arrays(rng, 9, 21, 30, NetworkConfig(hidden=32, head=48), members=2)
+    bad = dict(arrays, net1_gru1_w_h=arrays["net1_gru1_w_h"][:, :-1])
+    with pytest.raises(ModelError, match="net1_gru1_w_h"):
+        Network(bad, 9, 21, 30)
+    missing = {k: v for k, v in arrays.items() if k != "net1_head_b1"}
+    with pytest.raises(ModelError, match="member 1 is incomplete"):
+        Network(missing, 9, 21, 30)
+    with pytest.raises(ModelError, match="3 ensemble members"):
+        Network(arrays, 9, 21, 30, members=3)
 
 
 def test_the_losss_forward_kinematics_matches_the_skeletons():
@@ -177,6 +203,22 @@ def test_training_lowers_the_loss_and_the_file_keeps_the_network(learned_model, 
     broken.save(str(tmp_path / "broken.gcm"))
     with pytest.raises(ModelError, match="net_gru1_w_h|gru1_w_h"):
         HierarchicalModel.load(str(tmp_path / "broken.gcm"))
+
+
+def test_an_ensemble_is_trained_stored_in_float16_and_can_be_run_in_part(learned_model, walk_and_run):
+    model, summary = learned_model
+    assert members_of(model.arrays) == NetworkConfig.members == 3 and len(summary["last_per_member"]) == 3
+    assert model.arrays["net_head_w2"].dtype == np.float16 and model.arrays["net_y_std"].dtype == np.float32
+    assert not np.array_equal(model.arrays["net_head_w2"], model.arrays["net1_head_w2"])  # their own random starts
+    y = walk_and_run[0].y[:30]
+    poses = {}
+    for members in (0, 1, 3):
+        rec = Reconstructor(model, RuntimeConfig(members=members))
+        poses[members] = np.stack([rec.step(frame).rotations.copy() for frame in y])
+    np.testing.assert_array_equal(poses[0], poses[3])  # 0: all of them
+    assert not np.allclose(poses[1], poses[3])
+    with pytest.raises(ModelError, match="4 ensemble members"):
+        Reconstructor(model, RuntimeConfig(members=4))
 
 
 def test_the_learned_estimator_runs_in_the_reconstructor(learned_model, small_model, walk_and_run):
@@ -274,7 +316,7 @@ def test_train_learned_writes_a_model_that_info_and_evaluate_use(tmp_path, fixtu
     run = lambda *a: subprocess.run([sys.executable, "-m", "gaitcast", *a], capture_output=True, text=True, timeout=600)  # noqa: E731
     out = tmp_path / "learned.gcm"
     takes = ["sample:walk", str(fixtures / "bandai_run.bvh")]
-    trained = run("train", "--bvh", *takes, "--holdout", "0", "--learned", "--network-steps", "20", "-o", str(out), "--json")
+    trained = run("train", "--bvh", *takes, "--holdout", "0", "--learned", "--network-steps", "20", "--network-members", "2", "-o", str(out), "--json")
     assert trained.returncode == 0, trained.stderr
     summary = json.loads(trained.stdout)
     assert summary["learned_estimator"]["config"]["steps"] == 20
@@ -293,6 +335,8 @@ def test_train_learned_writes_a_model_that_info_and_evaluate_use(tmp_path, fixtu
         failed = run(*args)
         assert failed.returncode == 78 and "Traceback" not in failed.stderr, (bad, failed.stderr)
     assert run("train", "--bvh", *takes, "--learned", "--network-steps", "0", "-o", str(tmp_path / "x.gcm")).returncode == 78
+    assert run("train", "--bvh", *takes, "--learned", "--network-members", "0", "-o", str(tmp_path / "x.gcm")).returncode == 78
+    assert members_of(HierarchicalModel.load(str(out)).arrays) == 2
 
 
 def test_the_axial_sign_augmentation_flips_only_the_rate_about_the_shin():
@@ -305,3 +349,20 @@ def test_the_axial_sign_augmentation_flips_only_the_rate_about_the_shin():
     sign = out[:, :, 4] / y[:, :, 4]
     np.testing.assert_allclose(np.abs(sign), 1.0)
     assert np.all(sign == sign[:1]) and 0 < np.mean(sign[0] > 0) < 1  # one sign per window, both drawn
+
+
+def test_balanced_windows_draw_each_behaviour_as_often():
+    # Two takes: 300 frames of walking phases, then 60 of running, then 40 in no segment.
+    phases = [("walk", "IC-LR"), ("walk", "LR-MST"), ("run", "flight-1")]
+    phase = np.concatenate([np.arange(300) % 2, np.full(60, 2), np.full(40, -1)]).astype(np.int32)
+    end = np.concatenate([np.full(360, 360), np.full(40, 400)])
+    starts = np.concatenate([np.arange(0, 360 - 9), np.arange(360, 400 - 9)])
+    data = Sequences(*(None,) * 6, phase=phase, take=None, offsets=None, end=end, starts=starts)
+    assert window_weights(data, phases, 10, 0.0) is None  # uniform: rng.choice as before
+    label = np.array([0, 0, 1, 2])[phase[np.minimum(starts + 5, end[starts] - 1)]]
+    for balance, shares in ((1.0, [1 / 3] * 3), (0.5, None)):
+        p = window_weights(data, phases, 10, balance)
+        assert p.shape == starts.shape and abs(p.sum() - 1.0) < 1e-12
+        got = np.bincount(label, weights=p, minlength=3)
+        n = np.bincount(label, minlength=3)
+        np.testing.assert_allclose(got, shares if shares else np.sqrt(n) / np.sqrt(n).sum())
