@@ -339,12 +339,13 @@ def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), s
     # float64): three members then fit the bundled file's 16 MB. Rounding the
     # default's single network so left its poses on its 72 validation takes as
     # they were (5.936 cm, jerk 113.7, both ways).
+    f16 = lambda v: np.ascontiguousarray(v, dtype=np.float16)  # noqa: E731
     arrays = {}
     for m, p in enumerate(members):
-        arrays.update({f"{member_prefix(m)}{layer}_{w}": np.asarray(p[layer][w], dtype=np.float16) for layer in LAYERS for w in WEIGHTS})
-        arrays.update({member_prefix(m) + name: np.asarray(p["head"][name.split("_")[1]], dtype=np.float16) for name in HEAD})
-    arrays.update({f"{PREFIX}y_mean": y_mean, f"{PREFIX}y_std": y_std, f"{PREFIX}out_mean": out_mean, f"{PREFIX}out_std": out_std})
-    arrays = {k: np.ascontiguousarray(v, dtype=v.dtype if v.dtype == np.float16 else np.float32) for k, v in arrays.items()}
+        arrays.update({f"{member_prefix(m)}{layer}_{w}": f16(p[layer][w]) for layer in LAYERS for w in WEIGHTS})
+        arrays.update({member_prefix(m) + name: f16(p["head"][name.split("_")[1]]) for name in HEAD})
+    norms = {"y_mean": y_mean, "y_std": y_std, "out_mean": out_mean, "out_std": out_std}
+    arrays.update({PREFIX + name: np.ascontiguousarray(v, dtype=np.float32) for name, v in norms.items()})
     inputs, phases = data.y.shape[1], len(model.meta["phases"])
     arrays.update(novelty_arrays(Network(arrays, inputs, joints, phases, members=1), takes, calibration or takes))  # the first member's states: what the familiarity reads
     summary = {"config": asdict(config), "frames": int(len(data.y)), "seconds": round(time.perf_counter() - started, 1),
