@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The accuracy numbers of the README's "How good", reproduced (about seven hours on
-# 2 cores: every cross-validation trains a network per fold). Every number comes from `gaitcast evaluate` on people or sessions the
+# The accuracy numbers of the README's "How good", reproduced (seven hours on
+# 2 cores when every cross-validation trained one network per fold; three since 2026-12-25 add some three hours, not yet timed). Every number comes from `gaitcast evaluate` on people or sessions the
 # scored model never trained on, with the baselines in the same run (their window
 # and K chosen on the model's own validation takes, never on scored ones).
 # Output: JSON files in $OUT.
