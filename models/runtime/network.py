@@ -153,19 +153,19 @@ def check_network(arrays: dict, inputs: int, joints: int, phases: int) -> None:
     width = a["head_w1"].shape[0]
     size = OutputLayout(joints, phases).size
     want.update({"head_w1": (width, hidden), "head_b1": (width,), "head_w2": (size, width), "head_b2": (size,)})
-    for name, shape in want.items():
-        if a[name].shape != shape:
-            raise ModelError(f"the learned estimator's {name} is {a[name].shape}, expected {shape}")
-        if not np.all(np.isfinite(a[name])):
+    def check(name: str, value: np.ndarray, shape: tuple) -> None:
+        if value.shape != shape:
+            raise ModelError(f"the learned estimator's {name} is {value.shape}, expected {shape}")
+        if not np.all(np.isfinite(value)):
             raise ModelError(f"the learned estimator's {name} holds non-finite values")
-    for m in range(1, members_of(arrays)):
+
+    for name, shape in want.items():
+        check(name, a[name], shape)
+    for m in range(1, members_of(arrays)):  # the others' weights: shaped as the first's
         for first, name in zip(member_names(0), member_names(m)):
             if name not in arrays:
                 raise ModelError(f"the learned estimator's member {m} is incomplete: missing {name}")
-            if arrays[name].shape != arrays[first].shape:
-                raise ModelError(f"the learned estimator's {name} is {arrays[name].shape}, expected {arrays[first].shape} (as {first})")
-            if not np.all(np.isfinite(arrays[name])):
-                raise ModelError(f"the learned estimator's {name} holds non-finite values")
+            check(name, arrays[name], want[first[len(PREFIX):]])
     if np.any(a["y_std"] <= 0) or np.any(a["out_std"] <= 0):
         raise ModelError("the learned estimator's spreads must be positive")
     present = [n for n in NOVELTY if PREFIX + n in arrays]
@@ -314,10 +314,11 @@ class Network:
 
     def __init__(self, arrays: dict, inputs: int, joints: int, phases: int, *, novelty: bool = True, members: int = 0) -> None:
         check_network(arrays, inputs, joints, phases)
-        self.members = members_of(arrays) if members == 0 else members
+        held = members_of(arrays)
+        self.members = held if members == 0 else members
         """Ensemble members run."""
-        if not 1 <= self.members <= members_of(arrays):
-            raise ModelError(f"{members} ensemble members asked for; the model file holds {members_of(arrays)}")
+        if not 1 <= self.members <= held:
+            raise ModelError(f"{members} ensemble members asked for; the model file holds {held}")
         stack = lambda name: np.ascontiguousarray(np.stack([arrays[member_prefix(m) + name] for m in range(self.members)]), dtype=np.float32)  # noqa: E731
         self.layers = [tuple(stack(f"{layer}_{w}") for w in WEIGHTS) for layer in LAYERS]
         self.head = tuple(stack(n) for n in HEAD)
