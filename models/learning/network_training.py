@@ -3,8 +3,9 @@
 Only training needs them (the ``train`` extra: ``pip install 'gaitcast[train]'``);
 the run time reads the weights from the model file with numpy and numba.
 
-The network sees 3 s windows of a take's 30 Hz IMU features, its state starting
-at zero, and is trained on:
+The network sees 3 s windows of a take's 30 Hz IMU features (a shorter take: the
+whole take), its state starting at zero, each take's frames as likely to be drawn
+as any other take's (:attr:`NetworkConfig.draw`), and is trained on:
 
 - **positions**: forward kinematics of its rotations on the take's own canonical
   skeleton (the person's proportions), hips-relative and heading-free, against
@@ -67,12 +68,20 @@ class NetworkConfig:
     members : int
         Networks trained (an ensemble whose outputs the run time averages), each
         from its own random start and draw of windows (``seed``, ``seed + 1``, ...).
+    draw : {"frames", "starts"}
+        How likely each window start is. ``"frames"``: every take's frames are as
+        likely to be trained on as any other take's, whatever its length (a take
+        shorter than ``window`` has one start, which is drawn as often as ``window``
+        starts of a long take). ``"starts"`` (before 2026-12-25): every start as
+        likely, which left the frames of a take shorter than the window 1/90 of a
+        long take's weight: on CMU, the 154 takes under 3 s (21 % of the takes,
+        almost all its running) held 2.9 % of the frames and 0.04 % of the draws.
     balance : float
-        How training windows are drawn: each window start weighs ``n ** -balance``,
-        ``n`` the number of window starts whose middle frame is segmented as the
-        same behaviour as its own (walk, run, turn-left, ..., the frames in no
-        segment as one more class). 0: uniformly over the frames; 1: every
-        behaviour as often.
+        Reweights the draw by behaviour: each window start's weight is multiplied
+        by ``n ** -balance``, ``n`` the summed weight of the starts whose middle
+        frame is segmented as the same behaviour as its own (walk, run, turn-left,
+        ..., the frames in no segment as one more class). 0: as ``draw`` says;
+        1: every behaviour as often.
     """
 
     hidden: int = 128
@@ -86,6 +95,7 @@ class NetworkConfig:
     gyro_bias: float = 0.02
     accel_scale: float = 0.02
     axial_sign: bool = False
+    draw: str = "frames"
     balance: float = 0.0
     members: int = 3
     w_position: float = 1.0
@@ -142,7 +152,8 @@ class Sequences:
 def sequences(takes: list, model, window: int = 90) -> Sequences:
     """The training material of prepared takes (:class:`gaitcast.models.learning.training.Take`)
     in the model's pose layout and phases; windows of ``window`` frames start
-    anywhere they fit in their take (a shorter take: at its start only)."""
+    anywhere they fit in their take (a shorter take: at its start only; how often
+    each start is drawn: :func:`window_weights`)."""
     cols = PoseColumns.of(model)
     if min(cols.contacts, cols.sensor_yaw) < 0:
         raise ModelError("the model's pose features lack the foot contacts or the sensor's yaw (a model from before them): retrain it")
@@ -307,7 +318,7 @@ def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), s
         updates, opt_state = opt.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss, parts
 
-    draw = window_weights(data, model.meta["phases"], config.window, config.balance)
+    draw = window_weights(data, model.meta["phases"], config.window, config.balance, config.draw)
 
     def make_batch(rng):
         starts = rng.choice(data.starts, config.batch, p=draw)
@@ -354,9 +365,10 @@ def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), s
     return arrays, summary
 
 
-def window_weights(data: Sequences, phases: list, window: int, balance: float) -> np.ndarray | None:
+def window_weights(data: Sequences, phases: list, window: int, balance: float, draw: str = "frames") -> np.ndarray | None:
     """The probability of drawing each of ``data.starts`` (see
-    :attr:`NetworkConfig.balance`), or None for uniform (``balance`` 0).
+    :attr:`NetworkConfig.draw` and :attr:`NetworkConfig.balance`), or None for
+    every start alike (``draw`` "starts", ``balance`` 0).
 
     Parameters
     ----------
@@ -366,22 +378,40 @@ def window_weights(data: Sequences, phases: list, window: int, balance: float) -
     window : int
         Frames per window.
     balance : float
-        The exponent.
+        The behaviour exponent.
+    draw : {"frames", "starts"}
 
     Returns
     -------
     (n,) float64 or None
         Sums to one.
+
+    Raises
+    ------
+    ConfigError
+        An unknown ``draw``.
     """
-    if balance == 0.0:
+    if draw not in ("frames", "starts"):
+        raise ConfigError(f"network draw {draw!r}: one of 'frames', 'starts'")
+    if draw == "starts" and balance == 0.0:
         return None
-    names = sorted({b for b, _ in phases})
-    of_phase = np.array([names.index(b) for b, _ in phases] + [len(names)])  # the last: in no segment (phase -1)
-    middle = np.minimum(data.starts + window // 2, data.end[data.starts] - 1)
-    label = of_phase[data.phase[middle]]
-    counts = np.bincount(label, minlength=len(names) + 1).astype(np.float64)
-    w = counts[label] ** -balance
-    return w / w.sum()
+    weight = np.ones(len(data.starts))
+    if draw == "frames":
+        # A take of n frames has s starts whose windows hold min(n, window) live
+        # frames each: drawing it n / min(n, window) times as often as one
+        # window gives each take's frames the same weight.
+        take = data.take[data.starts]
+        frames = np.bincount(data.take).astype(np.float64)
+        starts = np.bincount(take, minlength=len(frames)).astype(np.float64)
+        weight = (frames / (np.minimum(frames, window) * np.maximum(starts, 1.0)))[take]
+    if balance != 0.0:
+        names = sorted({b for b, _ in phases})
+        of_phase = np.array([names.index(b) for b, _ in phases] + [len(names)])  # the last: in no segment (phase -1)
+        middle = np.minimum(data.starts + window // 2, data.end[data.starts] - 1)
+        label = of_phase[data.phase[middle]]
+        mass = np.bincount(label, weights=weight, minlength=len(names) + 1)
+        weight = weight * mass[label] ** -balance
+    return weight / weight.sum()
 
 
 def hidden_states(net: Network, y: np.ndarray) -> np.ndarray:

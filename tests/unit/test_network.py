@@ -8,7 +8,7 @@ import copy
 import numpy as np
 import pytest
 
-from gaitcast.errors import ModelError
+from gaitcast.errors import ConfigError, ModelError
 from gaitcast.models import quat
 from gaitcast.models.learning.hmm import HierarchicalModel
 from gaitcast.models.learning.network_training import NetworkConfig, Sequences, augment, build_functions, init_params, novelty_arrays, train_network, window_weights
@@ -351,18 +351,41 @@ def test_the_axial_sign_augmentation_flips_only_the_rate_about_the_shin():
     assert np.all(sign == sign[:1]) and 0 < np.mean(sign[0] > 0) < 1  # one sign per window, both drawn
 
 
+def _two_takes(long: int, short: int, window: int, phase: np.ndarray) -> Sequences:
+    """Sequences' bookkeeping (no features) of a ``long``-frame take then a ``short`` one."""
+    end = np.concatenate([np.full(long, long), np.full(short, long + short)])
+    take = np.concatenate([np.zeros(long, np.int64), np.ones(short, np.int64)])
+    starts = np.concatenate([np.arange(0, max(long - window + 1, 1)), np.arange(long, long + max(short - window + 1, 1))])
+    return Sequences(*(None,) * 6, phase=phase, take=take, offsets=None, end=end, starts=starts)
+
+
+def test_windows_give_every_take_s_frames_the_same_weight():
+    # A take shorter than the window has one start: drawn like every other start,
+    # its 6 frames would weigh 1/10 of a long take's.
+    window, data = 10, _two_takes(400, 6, 10, np.full(406, -1, np.int32))
+    assert window_weights(data, [("walk", "IC-LR")], window, 0.0, "starts") is None  # every start alike, as before
+    live = np.minimum(window, data.end[data.starts] - data.starts)
+    for draw, short_share in (("frames", 6 / 406), ("starts", 6 / (391 * 10 + 6))):
+        p = window_weights(data, [("walk", "IC-LR")], window, 0.0, draw)
+        p = np.full(len(live), 1 / len(live)) if p is None else p
+        frames_drawn = np.bincount(data.take[data.starts], weights=p * live)  # expected live frames per take
+        assert frames_drawn[1] / frames_drawn.sum() == pytest.approx(short_share)
+    with pytest.raises(ConfigError, match="draw 'take'"):
+        window_weights(data, [("walk", "IC-LR")], window, 0.0, "take")
+
+
 def test_balanced_windows_draw_each_behaviour_as_often():
     # Two takes: 300 frames of walking phases, then 60 of running, then 40 in no segment.
     phases = [("walk", "IC-LR"), ("walk", "LR-MST"), ("run", "flight-1")]
     phase = np.concatenate([np.arange(300) % 2, np.full(60, 2), np.full(40, -1)]).astype(np.int32)
-    end = np.concatenate([np.full(360, 360), np.full(40, 400)])
-    starts = np.concatenate([np.arange(0, 360 - 9), np.arange(360, 400 - 9)])
-    data = Sequences(*(None,) * 6, phase=phase, take=None, offsets=None, end=end, starts=starts)
-    assert window_weights(data, phases, 10, 0.0) is None  # uniform: rng.choice as before
+    data = _two_takes(360, 40, 10, phase)
+    starts, end = data.starts, data.end
     label = np.array([0, 0, 1, 2])[phase[np.minimum(starts + 5, end[starts] - 1)]]
-    for balance, shares in ((1.0, [1 / 3] * 3), (0.5, None)):
-        p = window_weights(data, phases, 10, balance)
-        assert p.shape == starts.shape and abs(p.sum() - 1.0) < 1e-12
-        got = np.bincount(label, weights=p, minlength=3)
-        n = np.bincount(label, minlength=3)
-        np.testing.assert_allclose(got, shares if shares else np.sqrt(n) / np.sqrt(n).sum())
+    for draw in ("frames", "starts"):
+        base = window_weights(data, phases, 10, 0.0, draw)
+        base = np.full(len(starts), 1 / len(starts)) if base is None else base
+        n = np.bincount(label, weights=base, minlength=3)
+        for balance, shares in ((1.0, [1 / 3] * 3), (0.5, np.sqrt(n) / np.sqrt(n).sum())):
+            p = window_weights(data, phases, 10, balance, draw)
+            assert p.shape == starts.shape and abs(p.sum() - 1.0) < 1e-12
+            np.testing.assert_allclose(np.bincount(label, weights=p, minlength=3), shares)
