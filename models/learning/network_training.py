@@ -75,7 +75,7 @@ class NetworkConfig:
         starts of a long take). ``"starts"`` (before 2026-12-25): every start as
         likely, which left the frames of a take shorter than the window 1/90 of a
         long take's weight: on CMU, the 154 takes under 3 s (21 % of the takes,
-        almost all its running) held 2.9 % of the frames and 0.04 % of the draws.
+        almost all its running) held 2.9 % of the frames and 0.04 % of the frames drawn.
     balance : float
         Reweights the draw by behaviour: each window start's weight is multiplied
         by ``n ** -balance``, ``n`` the summed weight of the starts whose middle

@@ -375,10 +375,11 @@ def test_windows_give_every_take_s_frames_the_same_weight():
 
 
 def test_balanced_windows_draw_each_behaviour_as_often():
-    # Two takes: 300 frames of walking phases, then 60 of running, then 40 in no segment.
+    # A take of 280 frames of walking phases, 20 in no segment and 60 of running,
+    # then a 6-frame take of running: one behaviour across takes of unlike weights.
     phases = [("walk", "IC-LR"), ("walk", "LR-MST"), ("run", "flight-1")]
-    phase = np.concatenate([np.arange(300) % 2, np.full(60, 2), np.full(40, -1)]).astype(np.int32)
-    data = _two_takes(360, 40, 10, phase)
+    phase = np.concatenate([np.arange(280) % 2, np.full(20, -1), np.full(60, 2), np.full(6, 2)]).astype(np.int32)
+    data = _two_takes(360, 6, 10, phase)
     starts, end = data.starts, data.end
     label = np.array([0, 0, 1, 2])[phase[np.minimum(starts + 5, end[starts] - 1)]]
     for draw in ("frames", "starts"):
