@@ -35,7 +35,7 @@ from gaitcast.models import quat
 from gaitcast.models.learning.segmentation import PHASES
 from gaitcast.models.motion import canonical
 from gaitcast.models.progress import progress
-from gaitcast.models.runtime.network import HEAD, LAYERS, PREFIX, WEIGHTS, Network, OutputLayout, member_prefix
+from gaitcast.models.runtime.network import HEAD, LAYERS, NORMS, PREFIX, WEIGHTS, Network, OutputLayout, member_names
 from gaitcast.models.runtime.reconstructor import PoseColumns
 
 
@@ -353,10 +353,9 @@ def train_network(takes: list, model, config: NetworkConfig = NetworkConfig(), s
     f16 = lambda v: np.ascontiguousarray(v, dtype=np.float16)  # noqa: E731
     arrays = {}
     for m, p in enumerate(members):
-        arrays.update({f"{member_prefix(m)}{layer}_{w}": f16(p[layer][w]) for layer in LAYERS for w in WEIGHTS})
-        arrays.update({member_prefix(m) + name: f16(p["head"][name.split("_")[1]]) for name in HEAD})
-    norms = {"y_mean": y_mean, "y_std": y_std, "out_mean": out_mean, "out_std": out_std}
-    arrays.update({PREFIX + name: np.ascontiguousarray(v, dtype=np.float32) for name, v in norms.items()})
+        weights = [p[layer][w] for layer in LAYERS for w in WEIGHTS] + [p["head"][name.split("_")[1]] for name in HEAD]
+        arrays.update(zip(member_names(m), map(f16, weights)))
+    arrays.update({PREFIX + name: np.ascontiguousarray(v, dtype=np.float32) for name, v in zip(NORMS, (y_mean, y_std, out_mean, out_std))})
     inputs, phases = data.y.shape[1], len(model.meta["phases"])
     arrays.update(novelty_arrays(Network(arrays, inputs, joints, phases, members=1), takes, calibration or takes))  # the first member's states: what the familiarity reads
     summary = {"config": asdict(config), "frames": int(len(data.y)), "seconds": round(time.perf_counter() - started, 1),

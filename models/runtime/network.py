@@ -130,7 +130,7 @@ def members_of(arrays: dict) -> int:
 
 def has_network(arrays: dict) -> bool:
     """Whether a model file's arrays hold a learned estimator."""
-    return f"{PREFIX}head_w2" in arrays
+    return members_of(arrays) > 0
 
 
 def estimators_of(arrays: dict) -> list[str]:
@@ -153,6 +153,7 @@ def check_network(arrays: dict, inputs: int, joints: int, phases: int) -> None:
     width = a["head_w1"].shape[0]
     size = OutputLayout(joints, phases).size
     want.update({"head_w1": (width, hidden), "head_b1": (width,), "head_w2": (size, width), "head_b2": (size,)})
+
     def check(name: str, value: np.ndarray, shape: tuple) -> None:
         if value.shape != shape:
             raise ModelError(f"the learned estimator's {name} is {value.shape}, expected {shape}")
