@@ -25,6 +25,14 @@ core, over the IMU features of a real walking take. Warm-up is measured in a
 fresh process from start to a warmed reconstructor (imports, model load,
 kernel compilation from an empty numba cache: cold; loading that cache: cached).
 ``rss_mb`` is the peak resident memory of the benchmark.
+
+``machine``: the same timing, in the same run, of a fixed numba loop (150,000
+dependent multiply-adds, the same every call): its p50 tells how fast the
+machine runs this hour (a virtual machine's speed wanders), its p99 the tail
+the machine itself adds. On the 2-core VM of the README an interrupt costs the
+call it lands in some 30 to 50 us, which no kernel can remove: this loop's p99
+is 1.2 times its p50 there, a constant call of 40 us has a p99 1.6 to 1.9
+times its p50.
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ import tempfile
 import time
 
 import numpy as np
+from numba import njit
 
 from gaitcast.children import python_command
 from gaitcast.errors import DataError
@@ -134,6 +143,38 @@ def time_steps(model: HierarchicalModel, y: np.ndarray, estimator: str = "hmm") 
     return row
 
 
+MACHINE_WORK = 150_000
+"""Dependent multiply-adds in :func:`machine_tail`'s loop (one after the other, so
+no compiler can shorten it: 200 to 300 us on the README's machine, by the hour)."""
+
+
+@njit(cache=True)
+def _fixed_work(x: np.ndarray, rounds: int) -> float:
+    """``rounds`` passes of dependent multiply-adds over ``x``: the same work every call."""
+    s = 0.0
+    for _ in range(rounds):
+        for i in range(x.shape[0]):
+            s = s * 0.5 + x[i]
+    return s
+
+
+def machine_tail(frames: int) -> dict[str, float]:
+    """p50 and p99 of ``frames`` back-to-back calls of a fixed loop
+    (:data:`MACHINE_WORK` multiply-adds), timed as :func:`time_steps` times a step:
+    the p50 tells the machine's speed this hour, the p99 the tail it adds to
+    work that never varies."""
+    x = np.random.default_rng(0).random(1000)
+    rounds = MACHINE_WORK // len(x)
+    _fixed_work(x, 1)
+    seconds = np.empty(frames)
+    for t in range(frames):
+        start = time.perf_counter()
+        _fixed_work(x, rounds)
+        seconds[t] = time.perf_counter() - start
+    p50, p99 = (float(np.percentile(seconds, q)) * 1e6 for q in (50, 99))
+    return {"p50_us": round(p50, 1), "p99_us": round(p99, 1), "p99_over_p50": round(p99 / p50, 2)}
+
+
 def warmup_seconds(model_path: str) -> dict:
     """Kernel warm-up in fresh processes: an empty numba cache, then that cache."""
     with tempfile.TemporaryDirectory(prefix="gaitcast-numba-") as cache:
@@ -192,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
             row["paper_motions"] = PAPER[n][0]
         rows.append(row)
         del model
-    report = {"bundled": bundled, "inference": rows, "warmup_s": warmup_seconds(default_path), "rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1), "frames_timed": args.frames}
+    report = {"bundled": bundled, "inference": rows, "machine": machine_tail(args.frames), "warmup_s": warmup_seconds(default_path), "rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1), "frames_timed": args.frames}
     if args.json:
         json.dump(report, sys.stdout)
         sys.stdout.write("\n")
@@ -207,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         paper = f"{r['paper_s'] * 1e6:>9.0f} us ({r['paper_motions']})" if "paper_s" in r else ""
         print(f"{r['frames']:>9}{r['states']:>9}{r['segments']:>9}{r['p50_us']:>10.1f}{r['p99_us']:>10.1f}{dense(r)}   {paper}")
+    m = report["machine"]
+    print(f"this machine, a fixed loop ({MACHINE_WORK:,} multiply-adds) timed the same way: p50 {m['p50_us']:.1f} us, p99 {m['p99_us']:.1f} us ({m['p99_over_p50']}x)")
     w = report["warmup_s"]
     print(f"kernel warm-up: {w['cold']} s with an empty numba cache, {w['cached']} s cached; peak RSS {report['rss_mb']} MB")
     return 0

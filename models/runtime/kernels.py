@@ -44,15 +44,17 @@ frame) and the few states near the belief. So:
   segments (:func:`summarise_sparse`). On the default model (12,096 starts, 64
   candidates) that took the instructions of a call (callgrind, one frame's
   state) from 1.46 to 0.96 million for the prediction, 1.56 to 1.26 for the
-  update and 0.56 to 0.24 for the summary, against one branchy pass a kernel;
+  update (1.01 since the starts' smallest energy is taken in their keep pass,
+  over 1-D views) and 0.56 to 0.24 for the summary, against one branchy pass a kernel;
 - the interior states are visited through ascending index lists in the caller's
   int64 buffers of length S, their lengths in ``counts`` (:data:`N_ACTIVE`,
   :data:`N_TOUCHED`). The *active* list: those :func:`update_sparse` kept (``z >=
   0``; ``alpha > 0`` unless it underflowed; ``alpha`` is 0 and ``z`` -1 at the
-  others). The *touched* list: those :func:`predict_sparse` predicted (``pred >
-  0``; ``pred`` is 0 at the others); it skips the successors of states too light
-  to lift them above the interior states' cut (``max(beam, interior_beam)`` times
-  the largest prediction; the starts' is ``beam``'s).
+  others). The *touched* list: those :func:`predict_sparse` predicted above the
+  interior states' cut (``max(beam, interior_beam)`` times the largest prediction
+  so far, no more than the final one's: :func:`update_sparse` would prune the
+  others; ``pred`` is 0 at them); it skips the successors of states too light
+  to lift them above that cut (the starts' is ``beam``'s).
 
 The kernels take the segments in order together with the listed states, which
 come segment after segment too, and compute each value as the dense kernels do,
@@ -759,20 +761,6 @@ def _largest(x: np.ndarray, n: int) -> float:
 
 
 @njit(cache=True)
-def _smallest(x: np.ndarray, n: int) -> float:
-    """``min(1e300, x[:n].min())``, in four chains (as :func:`_largest`)."""
-    m0 = m1 = m2 = m3 = 1e300
-    for i in range(0, n - 3, 4):
-        m0 = x[i] if x[i] < m0 else m0
-        m1 = x[i + 1] if x[i + 1] < m1 else m1
-        m2 = x[i + 2] if x[i + 2] < m2 else m2
-        m3 = x[i + 3] if x[i + 3] < m3 else m3
-    for i in range(n - n % 4, n):
-        m0 = x[i] if x[i] < m0 else m0
-    return min(min(m0, m1), min(m2, m3))
-
-
-@njit(cache=True)
 def predict_sparse(
     alpha: np.ndarray,
     active: np.ndarray,
@@ -810,7 +798,10 @@ def predict_sparse(
     frame_self max(alpha) / (frame_self + frame_next + frame_skip)`` heavy (less a
     margin for rounding): a state fed by lighter ones only gets less than
     ``beam`` times the largest prediction (the heaviest state keeps ``frame_self``
-    of its mass), so :func:`update` would prune it.
+    of its mass), so :func:`update` would prune it. It is listed if its prediction
+    is above ``beam`` times the largest so far: where the belief spreads over
+    thousands of starts (a phase boundary of the bundled walk, on the default
+    model) 3,306 of the 5,036 predicted.
 
     Parameters
     ----------
@@ -956,12 +947,12 @@ def predict_sparse(
                     if u >= 2:
                         v += frame_skip * alpha[j - 2 if u >= 3 else g]
                     v *= keep
-                    if v > 0.0:
+                    if v > top:
+                        top = v
+                    if v > beam * top:  # else update_sparse prunes it (its cut is beam times the final largest, no smaller)
                         pred[j] = v
                         touched[n] = j
                         n += 1
-                        if v > top:
-                            top = v
                 if reach > done:
                     done = reach
             if p < n_active and active[p] < beg + length - 1:
@@ -1050,6 +1041,7 @@ def update_sparse(
     cut = beam * top
     d = y.shape[0]
     width = start_templates.shape[2]
+    emin = 1e300  # the smallest energy of the starts, then of all
     for r in range(start_runs.shape[0] - 1):
         r0 = row[start_runs[r]]
         begin = start_runs[r]
@@ -1066,12 +1058,18 @@ def update_sparse(
                     v = (yk - features[i]) * ik
                     block[i] += v * v
             e0 = 2.0 * log_det[r0]
-            for i in range(begin, end):  # branch-free, so vectorised (the weights' pass zeroes alpha where z < 0)
-                kept_here = (pred[i] > cut) & (pred[i] > 0.0)
-                alpha[i] = z[i] + e0 if kept_here else 1e300  # keep_state's energy; finite sentinels: fastmath assumes no infinities
-                z[i] = z[i] if kept_here else -1.0
+            # Branch-free, so vectorised, the smallest energy with it (the weights'
+            # pass zeroes alpha where z < 0); over 1-D views again: indexed from
+            # `begin` this pass and a separate minimum cost 20 us more of the
+            # default model's 44 (alone, the same values).
+            energy, predicted = alpha[begin:end], pred[begin:end]
+            for i in range(end - begin):
+                kept_here = (predicted[i] > cut) & (predicted[i] > 0.0)
+                e = block[i] + e0 if kept_here else 1e300  # keep_state's energy; finite sentinels: fastmath assumes no infinities
+                energy[i] = e
+                block[i] = block[i] if kept_here else -1.0
+                emin = min(emin, e)
             begin = end
-    emin = _smallest(alpha, g_count)
     kept = 0
     cut_interior = max(beam, interior_beam) * top
     for q in range(counts[N_TOUCHED]):

@@ -242,7 +242,7 @@ def test_bench_runs_from_the_checkout_root(project_root):
     """The installed ``gaitcast bench`` started in the checkout's root: its warm-up
     children (``python -P -c``) import the installed package, not the checkout's
     ``gaitcast/`` folder (which, after a regular install, has no ``models``). CI
-    runs this against the wheel too. One row per bundled model."""
+    runs this against the wheel too. One row per bundled model, and the machine's own tail."""
     from pathlib import Path
 
     script = Path(sys.executable).parent / "gaitcast"
@@ -253,6 +253,8 @@ def test_bench_runs_from_the_checkout_root(project_root):
     assert [(r["model"], r["estimator"]) for r in report["bundled"]] == [("default", "hmm"), ("default", "learned"), ("bandai-nc", "hmm")]
     assert all(0 < r["p50_us"] <= r["p99_us"] and r["states"] > 10_000 for r in report["bundled"])
     assert report["warmup_s"]["cold"] > 0 and report["warmup_s"]["cached"] > 0 and report["inference"] == []
+    machine = report["machine"]  # the machine's own tail on constant work, beside the rows
+    assert 0 < machine["p50_us"] <= machine["p99_us"] and abs(machine["p99_over_p50"] - machine["p99_us"] / machine["p50_us"]) < 0.02
 
 
 def test_the_status_carries_the_latency_budget(stack):

@@ -124,12 +124,11 @@ def scratch(plan):
 
 
 @pytest.mark.parametrize("n", range(10))
-def test_the_four_chain_extremes_equal_numpy(n):
-    """:func:`kernels._largest` and :func:`kernels._smallest` over the first n of
-    a longer array (every tail length after the chains of four)."""
+def test_the_four_chain_maximum_equals_numpy(n):
+    """:func:`kernels._largest` over the first n of a longer array (every tail
+    length after the chains of four)."""
     x = np.random.default_rng(n).random(12) * 10 - 2
     assert kernels._largest(x, n) == max(0.0, x[:n].max(initial=0.0))
-    assert kernels._smallest(x, n) == min(1e300, x[:n].min(initial=1e300))
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -435,6 +434,8 @@ def test_the_sparse_predict_equals_the_dense_kernel_and_the_numpy_step(seed, flo
     left_out = np.setdiff1d(np.arange(sp.g, s), touched)
     assert np.all(sp.pred[left_out] == 0.0)
     assert np.all(dense[order[left_out]] <= beam * top), f"seed {seed}: a state left out would have been kept"
+    # Listed only above the cut of the largest prediction so far, no less than the starts' largest.
+    assert np.all(sp.pred[touched] > beam * sp.pred[: sp.g].max()), f"seed {seed}: a state listed below the cut"
     if beam == 0.0:
         assert np.all(dense[order[left_out]] == 0.0)
     elif where == "peaked":

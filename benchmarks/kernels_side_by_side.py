@@ -1,0 +1,121 @@
+"""Benchmark: the HMM step's sparse prediction and update, this checkout's against another commit's, on the same states.
+
+    python benchmarks/kernels_side_by_side.py [--against HEAD] [--frames 400] [--json]
+
+On a virtual machine whose speed wanders by 2x within minutes, two runs an hour
+apart compare the hours, not the code. This steps the bundled default's HMM
+through the bundled walk and, at every frame, times ``predict_sparse`` then
+``update_sparse`` of both versions on that frame's state (restored before each
+call), three times in alternating order, keeping each version's fastest. The
+other commit's ``models/runtime/kernels.py`` is taken with ``git show`` and
+imported from a temporary folder; its signatures must match this checkout's.
+Reported per version, in microseconds: p50 and p99 over all frames, p50 of the
+light frames and of the fan-out frames (the tenth of frames whose prediction
+listed the most interior states: where the belief spreads out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from gaitcast.models.learning.hmm import HierarchicalModel
+from gaitcast.models.learning.training import TrainConfig, prepare_take
+from gaitcast.models.motion.samples import resolve_bvh, resolve_model
+from gaitcast.models.runtime import kernels
+from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig
+
+REPEATS = 3
+
+
+def load_kernels(rev: str, folder: str):
+    """``models/runtime/kernels.py`` at ``rev`` of the checkout this file is in, imported as a module of its own."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    source = subprocess.run(["git", "-C", root, "show", f"{rev}:models/runtime/kernels.py"], capture_output=True, text=True, check=True).stdout
+    path = os.path.join(folder, "kernels_other.py")
+    with open(path, "w") as f:
+        f.write(source)
+    spec = importlib.util.spec_from_file_location("kernels_other", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def compare(other, frames: int) -> dict:
+    """Per-frame fastest times (us) of both versions and the interior states listed."""
+    walk = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig()).y
+    r = Reconstructor(HierarchicalModel.load(resolve_model("default")), RuntimeConfig(estimator="hmm", forward="sparse"))
+    r.warm_up()
+    cfg, g = r.config, len(r._segments)
+    state = (r._alpha, r._active, r._counts, r._z, r._pred, r._touched)
+
+    def predict_update(k, y: np.ndarray) -> None:
+        top = k.predict_sparse(r._alpha, r._active, r._counts, *r._sparse_plan, *r._frame_moves, cfg.floor, max(cfg.beam, cfg.interior_beam),
+                               r._pred, r._touched, *r._sparse_scratch)
+        k.update_sparse(top, r._pred, r._touched, r._counts, g, r._sparse_templates, r._start_templates, r._start_runs, y, r._inv_sigma,
+                        r._sparse_row, r._log_det, cfg.beam, cfg.interior_beam, r._z, r._alpha, r._active)
+
+    versions = {"this": kernels, "other": other}
+    times = {name: np.empty(frames) for name in versions}
+    listed = np.empty(frames)
+    for t in range(frames):
+        y = walk[t % len(walk)].astype(np.float64)
+        saved = [a.copy() for a in state]
+        order = list(versions) if t % 2 else list(versions)[::-1]
+        best = dict.fromkeys(versions, np.inf)
+        for _ in range(REPEATS):
+            for name in order:
+                for a, s in zip(state, saved):
+                    a[:] = s
+                start = time.perf_counter()
+                predict_update(versions[name], y)
+                best[name] = min(best[name], time.perf_counter() - start)
+                if name == "other":
+                    listed[t] = r._counts[kernels.N_TOUCHED]
+            order.reverse()
+        for a, s in zip(state, saved):
+            a[:] = s
+        r.step(walk[t % len(walk)])
+        for name in versions:
+            times[name][t] = best[name] * 1e6
+    return {"times": times, "listed": listed}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--against", default="HEAD", help="the commit to compare with (default HEAD)")
+    ap.add_argument("--frames", type=int, default=400, help="frames of the bundled walk (default 400)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as folder:
+        try:
+            other = load_kernels(args.against, folder)
+        except subprocess.CalledProcessError as e:
+            print(f"kernels_side_by_side: git show {args.against}:models/runtime/kernels.py failed: {e.stderr.strip()}", file=sys.stderr)
+            return 2
+        got = compare(other, args.frames)
+    fan = got["listed"] >= np.percentile(got["listed"], 90)
+    report = {"against": args.against, "frames": args.frames}
+    for name, v in got["times"].items():
+        report[name] = {"p50_us": round(float(np.percentile(v, 50)), 1), "p99_us": round(float(np.percentile(v, 99)), 1),
+                        "light_p50_us": round(float(np.percentile(v[~fan], 50)), 1), "fan_out_p50_us": round(float(np.percentile(v[fan], 50)), 1)}
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for name in got["times"]:
+            r = report[name]
+            label = "this checkout" if name == "this" else args.against
+            print(f"{label:>14}: p50 {r['p50_us']:7.1f} us  p99 {r['p99_us']:7.1f}  light frames p50 {r['light_p50_us']:7.1f}  fan-out frames p50 {r['fan_out_p50_us']:7.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
