@@ -6,12 +6,13 @@ On a virtual machine whose speed wanders by 2x within minutes, two runs an hour
 apart compare the hours, not the code. This steps the bundled default's HMM
 through the bundled walk and, at every frame, times ``predict_sparse`` then
 ``update_sparse`` of both versions on that frame's state (restored before each
-call), three times in alternating order, keeping each version's fastest. The
+call), three times in alternating order, keeping each version's fastest (from
+the second frame on: the first predicts from a uniform start no step sees). The
 other commit's ``models/runtime/kernels.py`` is taken with ``git show`` and
 imported from a temporary folder; its signatures must match this checkout's.
 Reported per version, in microseconds: p50 and p99 over all frames, p50 of the
-light frames and of the fan-out frames (the tenth of frames whose prediction
-listed the most interior states: where the belief spreads out).
+light frames and of the fan-out frames (the tenth of frames whose prediction, this
+checkout's, listed the most interior states: where the belief spreads out).
 """
 
 from __future__ import annotations
@@ -66,8 +67,9 @@ def compare(other, frames: int) -> dict:
     versions = {"this": kernels, "other": other}
     times = {name: np.empty(frames) for name in versions}
     listed = np.empty(frames)
+    r.step(walk[0])
     for t in range(frames):
-        y = walk[t % len(walk)].astype(np.float64)
+        y = walk[(t + 1) % len(walk)].astype(np.float64)
         saved = [a.copy() for a in state]
         order = list(versions) if t % 2 else list(versions)[::-1]
         best = dict.fromkeys(versions, np.inf)
@@ -78,12 +80,12 @@ def compare(other, frames: int) -> dict:
                 start = time.perf_counter()
                 predict_update(versions[name], y)
                 best[name] = min(best[name], time.perf_counter() - start)
-                if name == "other":
+                if name == "this":
                     listed[t] = r._counts[kernels.N_TOUCHED]
             order.reverse()
         for a, s in zip(state, saved):
             a[:] = s
-        r.step(walk[t % len(walk)])
+        r.step(walk[(t + 1) % len(walk)])
         for name in versions:
             times[name][t] = best[name] * 1e6
     return {"times": times, "listed": listed}

@@ -26,13 +26,11 @@ fresh process from start to a warmed reconstructor (imports, model load,
 kernel compilation from an empty numba cache: cold; loading that cache: cached).
 ``rss_mb`` is the peak resident memory of the benchmark.
 
-``machine``: the same timing, in the same run, of a fixed numba loop (150,000
-dependent multiply-adds, the same every call): its p50 tells how fast the
-machine runs this hour (a virtual machine's speed wanders), its p99 the tail
-the machine itself adds. On the 2-core VM of the README an interrupt costs the
-call it lands in some 30 to 50 us, which no kernel can remove: this loop's p99
-is 1.2 times its p50 there, a constant call of 40 us has a p99 1.6 to 1.9
-times its p50.
+``machine``: the same timing, in the same run (after the rows), of a fixed
+numba loop (150,000 dependent multiply-adds, the same every call): its p50
+tells how fast the machine runs this hour (a virtual machine's speed wanders),
+its p99 the tail the machine itself adds to work that never varies, which no
+kernel can remove (1.2 to 1.3 times the p50 on the 2-core VM of the README).
 """
 
 from __future__ import annotations
