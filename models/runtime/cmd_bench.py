@@ -182,6 +182,15 @@ def warmup_seconds(model_path: str) -> dict:
         return {"cold": round(cold, 2), "cached": round(run(), 2)}
 
 
+def walk_features(frames: int) -> np.ndarray:
+    """The input every step is timed on: the IMU features of the bundled walk (a
+    Bandai-Namco take the default never saw), repeated to ``frames``; (frames, D)."""
+    from gaitcast.models.learning.training import TrainConfig, prepare_take
+
+    probe = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig())
+    return np.tile(probe.y, (int(np.ceil(frames / len(probe.y))), 1))[:frames]
+
+
 def bundled_rows(y: np.ndarray, default: HierarchicalModel) -> list[dict]:
     """One row per bundled model and runtime estimator, timed over ``y`` (F, D)
     (``default``: the bundled default, loaded already)."""
@@ -195,13 +204,9 @@ def bundled_rows(y: np.ndarray, default: HierarchicalModel) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from gaitcast.models.learning.training import TrainConfig, prepare_take
-
     default_path = resolve_model("default")
     base = HierarchicalModel.load(default_path)
-    # The bundled walk (a Bandai-Namco take the default never saw) is the input.
-    probe = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig())
-    y = np.tile(probe.y, (int(np.ceil(args.frames / len(probe.y))), 1))[: args.frames]
+    y = walk_features(args.frames)
     bundled = bundled_rows(y, base)
     bvh_dir = os.path.join(args.data, "bandai-namco-2", "bvh")
     files = sorted(glob.glob(os.path.join(bvh_dir, "*.bvh")))
