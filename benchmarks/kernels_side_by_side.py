@@ -1,15 +1,21 @@
 """Benchmark: the HMM step's sparse prediction and update, this checkout's against another commit's, on the same states.
 
-    python benchmarks/kernels_side_by_side.py [--against HEAD] [--frames 400] [--json]
+    python benchmarks/kernels_side_by_side.py --against REV [--frames 400] [--json]
 
 On a virtual machine whose speed wanders by 2x within minutes, two runs an hour
 apart compare the hours, not the code. This steps the bundled default's HMM
 through the bundled walk and, at every frame, times ``predict_sparse`` then
 ``update_sparse`` of both versions on that frame's state (restored before each
-call), three times in alternating order, keeping each version's fastest (from
-the second frame on: the first predicts from a uniform start no step sees). The
-other commit's ``models/runtime/kernels.py`` is taken with ``git show`` and
-imported from a temporary folder; its signatures must match this checkout's.
+call), three times in alternating order, keeping each version's fastest, and
+counts the frames on which the two versions' answers differ at all (the
+returns, the filtered belief ``alpha`` and ``z``, the active list; not the
+prediction's list, which this checkout's keeps shorter).
+The first ``SETTLE`` steps after the reset are not timed (the first predicts from
+the uniform belief over every state, the next few from one still spread over
+thousands: see ``benchmarks/step_parts.py``). The frames are ``gaitcast bench``'s
+(the bundled walk, repeated). The other commit's ``models/runtime/kernels.py`` is taken with ``git show`` and
+imported from a temporary folder; its signatures must match this checkout's
+(the one Python imports ``gaitcast`` from: with an editable install, the checkout).
 Reported per version, in microseconds: p50 and p99 over all frames, p50 of the
 light frames and of the fan-out frames (the tenth of frames whose prediction, this
 checkout's, listed the most interior states: where the belief spreads out).
@@ -25,19 +31,20 @@ import subprocess
 import sys
 import tempfile
 import time
+from types import ModuleType
 
 import numpy as np
 
 from gaitcast.models.learning.hmm import HierarchicalModel
-from gaitcast.models.learning.training import TrainConfig, prepare_take
-from gaitcast.models.motion.samples import resolve_bvh, resolve_model
+from gaitcast.models.motion.samples import resolve_model
 from gaitcast.models.runtime import kernels
+from gaitcast.models.runtime.cmd_bench import SETTLE, walk_features
 from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig
 
 REPEATS = 3
 
 
-def load_kernels(rev: str, folder: str):
+def load_kernels(rev: str, folder: str) -> ModuleType:
     """``models/runtime/kernels.py`` at ``rev`` of the checkout this file is in, imported as a module of its own."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     source = subprocess.run(["git", "-C", root, "show", f"{rev}:models/runtime/kernels.py"], capture_output=True, text=True, check=True).stdout
@@ -50,26 +57,29 @@ def load_kernels(rev: str, folder: str):
     return module
 
 
-def compare(other, frames: int) -> dict:
-    """Per-frame fastest times (us) of both versions and the interior states listed."""
-    walk = prepare_take(resolve_bvh("sample:walk"), 0, TrainConfig()).y
+def compare(other: ModuleType, frames: int) -> dict:
+    """Per-frame fastest times (us) of both versions, the interior states listed,
+    and the frames on which the two versions' outputs differ."""
+    walk = walk_features(SETTLE + frames + 1)
     r = Reconstructor(HierarchicalModel.load(resolve_model("default")), RuntimeConfig(estimator="hmm", forward="sparse"))
     r.warm_up()
     cfg, g = r.config, len(r._segments)
     state = (r._alpha, r._active, r._counts, r._z, r._pred, r._touched)
 
-    def predict_update(k, y: np.ndarray) -> None:
+    def predict_update(k: ModuleType, y: np.ndarray) -> tuple:
         top = k.predict_sparse(r._alpha, r._active, r._counts, *r._sparse_plan, *r._frame_moves, cfg.floor, max(cfg.beam, cfg.interior_beam),
                                r._pred, r._touched, *r._sparse_scratch)
-        k.update_sparse(top, r._pred, r._touched, r._counts, g, r._sparse_templates, r._start_templates, r._start_runs, y, r._inv_sigma,
+        return (top,) + k.update_sparse(top, r._pred, r._touched, r._counts, g, r._sparse_templates, r._start_templates, r._start_runs, y, r._inv_sigma,
                         r._sparse_row, r._log_det, cfg.beam, cfg.interior_beam, r._z, r._alpha, r._active)
 
     versions = {"this": kernels, "other": other}
     times = {name: np.empty(frames) for name in versions}
     listed = np.empty(frames)
-    r.step(walk[0])
+    differ = 0
+    for t in range(SETTLE):
+        r.step(walk[t])
     for t in range(frames):
-        y = walk[(t + 1) % len(walk)].astype(np.float64)
+        y = walk[SETTLE + t].astype(np.float64)
         saved = [a.copy() for a in state]
         order = list(versions) if t % 2 else list(versions)[::-1]
         best = dict.fromkeys(versions, np.inf)
@@ -83,18 +93,27 @@ def compare(other, frames: int) -> dict:
                 if name == "this":
                     listed[t] = r._counts[kernels.N_TOUCHED]
             order.reverse()
+        outputs = []
+        for name in versions:  # the same answer? (the returns, the filtered belief and its active list)
+            for a, s in zip(state, saved):
+                a[:] = s
+            returns = predict_update(versions[name], y)
+            n = r._counts[kernels.N_ACTIVE]
+            outputs.append((returns, [r._alpha.copy(), r._z.copy(), r._active[:n].copy()]))
+        (returns_a, arrays_a), (returns_b, arrays_b) = outputs
+        differ += returns_a != returns_b or not all(np.array_equal(a, b) for a, b in zip(arrays_a, arrays_b))
         for a, s in zip(state, saved):
             a[:] = s
-        r.step(walk[(t + 1) % len(walk)])
+        r.step(walk[SETTLE + t])
         for name in versions:
             times[name][t] = best[name] * 1e6
-    return {"times": times, "listed": listed}
+    return {"times": times, "listed": listed, "frames_differing": differ}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--against", default="HEAD", help="the commit to compare with (default HEAD)")
-    ap.add_argument("--frames", type=int, default=400, help="frames of the bundled walk (default 400)")
+    ap.add_argument("--against", required=True, metavar="REV", help="the commit whose kernels to compare with")
+    ap.add_argument("--frames", type=int, default=400, help="frames timed (default 400, the bundled walk repeated)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as folder:
@@ -105,7 +124,7 @@ def main() -> int:
             return 2
         got = compare(other, args.frames)
     fan = got["listed"] >= np.percentile(got["listed"], 90)
-    report = {"against": args.against, "frames": args.frames}
+    report = {"against": args.against, "frames": args.frames, "settle": SETTLE, "frames_differing": got["frames_differing"]}
     for name, v in got["times"].items():
         report[name] = {"p50_us": round(float(np.percentile(v, 50)), 1), "p99_us": round(float(np.percentile(v, 99)), 1),
                         "light_p50_us": round(float(np.percentile(v[~fan], 50)), 1), "fan_out_p50_us": round(float(np.percentile(v[fan], 50)), 1)}
@@ -116,6 +135,7 @@ def main() -> int:
             r = report[name]
             label = "this checkout" if name == "this" else args.against
             print(f"{label:>14}: p50 {r['p50_us']:7.1f} us  p99 {r['p99_us']:7.1f}  light frames p50 {r['light_p50_us']:7.1f}  fan-out frames p50 {r['fan_out_p50_us']:7.1f}")
+        print(f"frames where the two differ (the returns, the belief, its active list): {got['frames_differing']} of {args.frames}")
     return 0
 
 

@@ -9,15 +9,20 @@ prediction (``predict_sparse``), the update (``update_sparse``), the summary
 (``summarise_sparse``), the interpolation of the K candidates with the
 regression, the blending, the root motion and the forward kinematics; "other"
 is the step less these (Python between them, the confidence, the pose). Each
-part is timed by a wrapper around it (a few tenths of a microsecond each), so
-the step's own figures here are a little above ``gaitcast bench``'s.
+part is timed by a wrapper around it (a few tenths of a microsecond each).
 
-Reported, in microseconds: each part's p50 and p99 over all steps and its mean
-over the slowest 1 % of steps; the step's time by the interior states its
-prediction listed (where the belief spreads over many segments the cost
-follows); and the step's p99 without the first two steps after each reset
-(their prediction starts from the uniform belief over every state, which no
-later step sees), beside the p99 of all steps, which ``gaitcast bench`` reports.
+Reported, in microseconds: the step's p50 and p99 over all steps (what
+``gaitcast bench`` reports) and over the settled steps, all but the first
+``SETTLE`` (``gaitcast.models.runtime.cmd_bench``) after each reset (the first predicts from the uniform belief
+over every state, and the next few from a belief still spread over thousands of
+them: 51,729, 23,159, 9,822, 6,152, 4,595 and 3,296 interior states listed in
+the first six steps of the bundled walk; a daemon meets this on starting and
+after a forget only); each part's p50 and p99 over the settled steps and its
+mean over their slowest 1 %; and the settled steps' time by the interior states
+their prediction listed (where the belief spreads over many segments the cost
+follows). ``gaitcast bench`` times the dense step in alternating blocks of
+frames beside the sparse one, this benchmark the sparse one alone, so their
+figures in one hour differ by more than the wrappers.
 """
 
 from __future__ import annotations
@@ -25,13 +30,14 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 from gaitcast.models.learning.hmm import HierarchicalModel
 from gaitcast.models.motion.samples import resolve_model
 from gaitcast.models.runtime import kernels
-from gaitcast.models.runtime.cmd_bench import walk_features
+from gaitcast.models.runtime.cmd_bench import SETTLE, walk_features
 from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig
 
 KERNELS = ("predict_sparse", "update_sparse", "summarise_sparse")
@@ -40,7 +46,7 @@ BINS = (0, 300, 1000, 2500, 8000, 10**9)
 """Edges of the bins of interior states listed by a step's prediction."""
 
 
-def timed(function, spent: dict, label: str):
+def timed(function: Callable, spent: dict, label: str) -> Callable:
     """``function`` with its seconds added to ``spent[label]`` at each call."""
 
     def wrapper(*args, **kwargs):
@@ -67,7 +73,7 @@ def measure(frames: int, repeats: int) -> dict:
         parts = KERNELS + METHODS
         times = np.empty((repeats * len(walk), len(parts) + 1))
         listed = np.empty(repeats * len(walk), dtype=np.int64)
-        first = np.zeros(repeats * len(walk), dtype=bool)
+        settled = np.zeros(repeats * len(walk), dtype=bool)
         n = 0
         for _ in range(repeats):
             rec.reset()
@@ -78,25 +84,29 @@ def measure(frames: int, repeats: int) -> dict:
                 times[n, 0] = time.perf_counter() - start
                 times[n, 1:] = [spent.get(p, 0.0) for p in parts]
                 listed[n] = rec._counts[kernels.N_TOUCHED]
-                first[n] = t < 2
+                settled[n] = t >= SETTLE
                 n += 1
     finally:
         for name, function in originals.items():
             setattr(kernels, name, function)
     times *= 1e6
     step = times[:, 0]
-    slowest = step >= np.percentile(step, 99)
-    report = {"steps": int(len(step)), "p50_us": round(float(np.percentile(step, 50)), 1), "p99_us": round(float(np.percentile(step, 99)), 1),
-              "p99_us_without_first_two": round(float(np.percentile(step[~first], 99)), 1), "parts": {}, "by_listed": []}
-    other = step - times[:, 1:].sum(axis=1)
-    for name, column in zip(parts + ("other",), [times[:, i] for i in range(1, len(parts) + 1)] + [other]):
-        report["parts"][name.strip("_")] = {"p50_us": round(float(np.percentile(column, 50)), 1), "p99_us": round(float(np.percentile(column, 99)), 1),
-                                            "slowest_1pct_mean_us": round(float(column[slowest].mean()), 1)}
+
+    def percentile(x: np.ndarray, q: float) -> float:
+        return round(float(np.percentile(x, q)), 1)
+
+    calm = times[settled]
+    slowest = calm[:, 0] >= np.percentile(calm[:, 0], 99)
+    report = {"steps": int(len(step)), "p50_us": percentile(step, 50), "p99_us": percentile(step, 99), "settle": SETTLE,
+              "settled_steps": int(settled.sum()), "settled_p50_us": percentile(calm[:, 0], 50), "settled_p99_us": percentile(calm[:, 0], 99),
+              "parts": {}, "by_listed": []}
+    other = calm[:, 0] - calm[:, 1:].sum(axis=1)
+    for name, column in zip(parts + ("other",), [calm[:, i] for i in range(1, len(parts) + 1)] + [other]):
+        report["parts"][name.strip("_")] = {"p50_us": percentile(column, 50), "p99_us": percentile(column, 99), "slowest_1pct_mean_us": round(float(column[slowest].mean()), 1)}
     for lo, hi in zip(BINS[:-1], BINS[1:]):
-        inside = (listed >= lo) & (listed < hi)
+        inside = (listed[settled] >= lo) & (listed[settled] < hi)
         if inside.any():
-            report["by_listed"].append({"listed": [lo, hi], "steps": int(inside.sum()), "p50_us": round(float(np.median(step[inside])), 1),
-                                        "first_two_after_reset": int((inside & first).sum())})
+            report["by_listed"].append({"listed": [lo, hi], "steps": int(inside.sum()), "p50_us": percentile(calm[inside, 0], 50)})
     return report
 
 
@@ -110,14 +120,15 @@ def main() -> int:
     if args.json:
         print(json.dumps(report))
         return 0
-    print(f"{report['steps']} steps: p50 {report['p50_us']} us, p99 {report['p99_us']} (without the first two after each reset: {report['p99_us_without_first_two']})")
-    print(f"{'part':20s} {'p50':>8s} {'p99':>8s} {'slowest 1 %':>12s}")
+    print(f"{report['steps']} steps: p50 {report['p50_us']} us, p99 {report['p99_us']}; "
+          f"{report['settled_steps']} settled (all but the first {report['settle']} after each reset): p50 {report['settled_p50_us']}, p99 {report['settled_p99_us']}")
+    print(f"settled steps: {'part':20s} {'p50':>8s} {'p99':>8s} {'slowest 1 %':>12s}")
     for name, row in report["parts"].items():
-        print(f"{name:20s} {row['p50_us']:8.1f} {row['p99_us']:8.1f} {row['slowest_1pct_mean_us']:12.1f}")
-    print("interior states listed   steps   step p50 us   (of them first two after a reset)")
+        print(f"               {name:20s} {row['p50_us']:8.1f} {row['p99_us']:8.1f} {row['slowest_1pct_mean_us']:12.1f}")
+    print("settled steps by the interior states listed: states, steps, step p50 us")
     for row in report["by_listed"]:
         lo, hi = row["listed"]
-        print(f"{lo:>7d} to {hi if hi < 10**9 else 'all':>7}   {row['steps']:5d}   {row['p50_us']:11.1f}   {row['first_two_after_reset']}")
+        print(f"  {lo:>7d} {'to ' + str(hi) if hi < 10**9 else 'and more':>11}   {row['steps']:5d}   {row['p50_us']:8.1f}")
     return 0
 
 

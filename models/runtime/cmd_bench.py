@@ -30,7 +30,7 @@ kernel compilation from an empty numba cache: cold; loading that cache: cached).
 numba loop (150,000 dependent multiply-adds, the same every call): its p50
 tells how fast the machine runs this hour (a virtual machine's speed wanders),
 its p99 the tail the machine itself adds to work that never varies, which no
-kernel can remove (1.2 to 1.3 times the p50 on the 2-core VM of the README).
+kernel can remove (the README's "How fast" gives it for its machine).
 """
 
 from __future__ import annotations
@@ -143,7 +143,7 @@ def time_steps(model: HierarchicalModel, y: np.ndarray, estimator: str = "hmm") 
 
 MACHINE_WORK = 150_000
 """Dependent multiply-adds in :func:`machine_tail`'s loop (one after the other, so
-no compiler can shorten it: 200 to 300 us on the README's machine, by the hour)."""
+no compiler can shorten it)."""
 
 
 @njit(cache=True)
@@ -157,10 +157,9 @@ def _fixed_work(x: np.ndarray, rounds: int) -> float:
 
 
 def machine_tail(frames: int) -> dict[str, float]:
-    """p50 and p99 of ``frames`` back-to-back calls of a fixed loop
-    (:data:`MACHINE_WORK` multiply-adds), timed as :func:`time_steps` times a step:
-    the p50 tells the machine's speed this hour, the p99 the tail it adds to
-    work that never varies."""
+    """``p50_us``, ``p99_us`` and ``p99_over_p50`` of ``frames`` back-to-back calls
+    of a fixed loop (:data:`MACHINE_WORK` multiply-adds), timed as
+    :func:`time_steps` times a step (module docstring: ``machine``)."""
     x = np.random.default_rng(0).random(1000)
     rounds = MACHINE_WORK // len(x)
     _fixed_work(x, 1)
@@ -180,6 +179,12 @@ def warmup_seconds(model_path: str) -> dict:
         run = lambda: float(subprocess.run(python_command("-c", _WARMUP_CHILD, model_path), env=env, check=True, capture_output=True, text=True).stdout.split()[-1])  # noqa: E731
         cold = run()
         return {"cold": round(cold, 2), "cached": round(run(), 2)}
+
+
+SETTLE = 10
+"""Steps after a reset before the HMM's belief has settled (the benchmarks that
+leave them out: the first predicts from the uniform belief over every state, the
+next few from one still spread over thousands of states)."""
 
 
 def walk_features(frames: int) -> np.ndarray:

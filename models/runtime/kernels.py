@@ -799,9 +799,9 @@ def predict_sparse(
     margin for rounding): a state fed by lighter ones only gets less than
     ``beam`` times the largest prediction (the heaviest state keeps ``frame_self``
     of its mass), so :func:`update` would prune it. It is listed if its prediction
-    is above ``beam`` times the largest so far: where the belief spreads over
-    thousands of starts (a phase boundary of the bundled walk, on the default
-    model) 3,306 of the 5,036 predicted.
+    is above ``beam`` times the largest so far: where the belief fans out most
+    (a phase boundary of the bundled walk, on the default model) 3,306 of the
+    5,036 interior states predicted are listed.
 
     Parameters
     ----------
@@ -1058,10 +1058,10 @@ def update_sparse(
                     v = (yk - features[i]) * ik
                     block[i] += v * v
             e0 = 2.0 * log_det[r0]
-            # Branch-free, so vectorised, the smallest energy with it (the weights'
-            # pass zeroes alpha where z < 0); over 1-D views again: indexed from
-            # `begin` this pass and a separate minimum cost 20 us more of the
-            # default model's 44 (alone, the same values).
+            # Branch-free, so vectorised, with the smallest energy in the same pass
+            # (the weights' pass zeroes alpha where z < 0), over 1-D views: indexed
+            # from `begin`, or with the minimum in a pass of its own, the update was
+            # slower (timed alone on the default model).
             energy, predicted = alpha[begin:end], pred[begin:end]
             for i in range(end - begin):
                 kept_here = (predicted[i] > cut) & (predicted[i] > 0.0)
