@@ -20,7 +20,8 @@ the first six steps of the bundled walk; a daemon meets this on starting and
 after a forget only); each part's p50 and p99 over the settled steps and its
 mean over their slowest 1 %; and the settled steps' time by the interior states
 their prediction listed (where the belief spreads over many segments the cost
-follows). ``gaitcast bench`` times the dense step in alternating blocks of
+follows), with the interior states active before them (few, where the listed
+ones come from the starts that caught mass at a phase boundary). ``gaitcast bench`` times the dense step in alternating blocks of
 frames beside the sparse one, this benchmark the sparse one alone, so their
 figures in one hour differ by more than the wrappers.
 """
@@ -73,12 +74,14 @@ def measure(frames: int, repeats: int) -> dict:
         parts = KERNELS + METHODS
         times = np.empty((repeats * len(walk), len(parts) + 1))
         listed = np.empty(repeats * len(walk), dtype=np.int64)
+        before = np.empty(repeats * len(walk), dtype=np.int64)  # interior states active before the step
         settled = np.zeros(repeats * len(walk), dtype=bool)
         n = 0
         for _ in range(repeats):
             rec.reset()
             for t in range(len(walk)):
                 spent.clear()
+                before[n] = rec._counts[kernels.N_ACTIVE]
                 start = time.perf_counter()
                 rec.step(walk[t])
                 times[n, 0] = time.perf_counter() - start
@@ -106,7 +109,8 @@ def measure(frames: int, repeats: int) -> dict:
     for lo, hi in zip(BINS[:-1], BINS[1:]):
         inside = (listed[settled] >= lo) & (listed[settled] < hi)
         if inside.any():
-            report["by_listed"].append({"listed": [lo, hi], "steps": int(inside.sum()), "p50_us": percentile(calm[inside, 0], 50)})
+            report["by_listed"].append({"listed": [lo, hi], "steps": int(inside.sum()), "p50_us": percentile(calm[inside, 0], 50),
+                                        "active_before_p50": int(np.median(before[settled][inside]))})
     return report
 
 
@@ -125,10 +129,10 @@ def main() -> int:
     print(f"settled steps: {'part':20s} {'p50':>8s} {'p99':>8s} {'slowest 1 %':>12s}")
     for name, row in report["parts"].items():
         print(f"               {name:20s} {row['p50_us']:8.1f} {row['p99_us']:8.1f} {row['slowest_1pct_mean_us']:12.1f}")
-    print("settled steps by the interior states listed: states, steps, step p50 us")
+    print("settled steps by the interior states listed: states, steps, step p50 us, interior states active before them (median)")
     for row in report["by_listed"]:
         lo, hi = row["listed"]
-        print(f"  {lo:>7d} {'to ' + str(hi) if hi < 10**9 else 'and more':>11}   {row['steps']:5d}   {row['p50_us']:8.1f}")
+        print(f"  {lo:>7d} {'to ' + str(hi) if hi < 10**9 else 'and more':>11}   {row['steps']:5d}   {row['p50_us']:8.1f}   {row['active_before_p50']:6d}")
     return 0
 
 
