@@ -4,9 +4,9 @@
 
 On a virtual machine whose speed wanders by 2x within minutes, two runs an hour
 apart compare the hours, not the code. This steps the bundled default's HMM
-through the bundled walk and, at every frame, times ``predict_sparse`` then
-``update_sparse`` of both versions on that frame's state (restored before each
-call), three times in alternating order, keeping each version's fastest, and
+through the bundled walk and, at every frame, times the reconstructor's sparse
+step (``predict_sparse`` then ``update_sparse``, as the runtime calls them) with
+each version's kernels on that frame's state (restored before each call), three times in alternating order, keeping each version's fastest, and
 counts the frames on which the two versions' answers differ at all (the
 returns, the filtered belief ``alpha`` and ``z``, the active list; not the
 prediction's list, which this checkout's keeps shorter).
@@ -42,6 +42,7 @@ from gaitcast.models.runtime.cmd_bench import SETTLE, walk_features
 from gaitcast.models.runtime.reconstructor import Reconstructor, RuntimeConfig
 
 REPEATS = 3
+KERNELS = ("predict_sparse", "update_sparse")
 
 
 def load_kernels(rev: str, folder: str) -> ModuleType:
@@ -59,54 +60,58 @@ def load_kernels(rev: str, folder: str) -> ModuleType:
 
 def compare(other: ModuleType, frames: int) -> dict:
     """Per-frame fastest times (us) of both versions, the interior states listed,
-    and the frames on which the two versions' outputs differ."""
+    and the frames on which the two versions' outputs differ.
+
+    Each version is timed through the reconstructor's own sparse step
+    (``_sparse_filter_step``, the prediction then the update), its kernels swapped
+    in, so the calls are the runtime's, argument for argument."""
     walk = walk_features(SETTLE + frames + 1)
     r = Reconstructor(HierarchicalModel.load(resolve_model("default")), RuntimeConfig(estimator="hmm", forward="sparse"))
     r.warm_up()
-    cfg, g = r.config, len(r._segments)
     state = (r._alpha, r._active, r._counts, r._z, r._pred, r._touched)
-
-    def predict_update(k: ModuleType, y: np.ndarray) -> tuple:
-        top = k.predict_sparse(r._alpha, r._active, r._counts, *r._sparse_plan, *r._frame_moves, cfg.floor, max(cfg.beam, cfg.interior_beam),
-                               r._pred, r._touched, *r._sparse_scratch)
-        return (top,) + k.update_sparse(top, r._pred, r._touched, r._counts, g, r._sparse_templates, r._start_templates, r._start_runs, y, r._inv_sigma,
-                        r._sparse_row, r._log_det, cfg.beam, cfg.interior_beam, r._z, r._alpha, r._active)
-
-    versions = {"this": kernels, "other": other}
+    versions = {"this": {name: getattr(kernels, name) for name in KERNELS}, "other": {name: getattr(other, name) for name in KERNELS}}
     times = {name: np.empty(frames) for name in versions}
     listed = np.empty(frames)
     differ = 0
-    for t in range(SETTLE):
-        r.step(walk[t])
-    for t in range(frames):
-        y = walk[SETTLE + t].astype(np.float64)
-        saved = [a.copy() for a in state]
-        order = list(versions) if t % 2 else list(versions)[::-1]
-        best = dict.fromkeys(versions, np.inf)
-        for _ in range(REPEATS):
-            for name in order:
-                for a, s in zip(state, saved):
-                    a[:] = s
-                start = time.perf_counter()
-                predict_update(versions[name], y)
-                best[name] = min(best[name], time.perf_counter() - start)
-                if name == "this":
-                    listed[t] = r._counts[kernels.N_TOUCHED]
-            order.reverse()
-        outputs = []
-        for name in versions:  # the same answer? (the returns, the filtered belief and its active list)
-            for a, s in zip(state, saved):
-                a[:] = s
-            returns = predict_update(versions[name], y)
-            n = r._counts[kernels.N_ACTIVE]
-            outputs.append((returns, [r._alpha.copy(), r._z.copy(), r._active[:n].copy()]))
-        (returns_a, arrays_a), (returns_b, arrays_b) = outputs
-        differ += returns_a != returns_b or not all(np.array_equal(a, b) for a, b in zip(arrays_a, arrays_b))
+
+    def restore(saved: list) -> None:
         for a, s in zip(state, saved):
             a[:] = s
-        r.step(walk[SETTLE + t])
-        for name in versions:
-            times[name][t] = best[name] * 1e6
+
+    for t in range(SETTLE):
+        r.step(walk[t])
+    try:
+        for t in range(frames):
+            y = walk[SETTLE + t].astype(np.float64)
+            saved = [a.copy() for a in state]
+            order = list(versions) if t % 2 else list(versions)[::-1]
+            best = dict.fromkeys(versions, np.inf)
+            answers = {}
+            for repeat in range(REPEATS):
+                for name in order:
+                    restore(saved)
+                    for kernel, function in versions[name].items():
+                        setattr(kernels, kernel, function)
+                    start = time.perf_counter()
+                    returns = r._sparse_filter_step(y, True, False)
+                    best[name] = min(best[name], time.perf_counter() - start)
+                    if repeat == REPEATS - 1:  # the answer: the returns, the filtered belief and its active list
+                        n = r._counts[kernels.N_ACTIVE]
+                        answers[name] = (returns, [r._alpha.copy(), r._z.copy(), r._active[:n].copy()])
+                    if name == "this":
+                        listed[t] = r._counts[kernels.N_TOUCHED]
+                order.reverse()
+            (returns_a, arrays_a), (returns_b, arrays_b) = answers.values()
+            differ += returns_a != returns_b or not all(np.array_equal(a, b) for a, b in zip(arrays_a, arrays_b))
+            for kernel, function in versions["this"].items():
+                setattr(kernels, kernel, function)
+            restore(saved)
+            r.step(walk[SETTLE + t])
+            for name in versions:
+                times[name][t] = best[name] * 1e6
+    finally:
+        for kernel, function in versions["this"].items():
+            setattr(kernels, kernel, function)
     return {"times": times, "listed": listed, "frames_differing": differ}
 
 
